@@ -1,0 +1,196 @@
+"""Python face of the batched engine: :func:`simulate`, :func:`replay_log`, :func:`drive`."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from engagerl import kernel
+from engagerl.errors import UsageError
+from engagerl.models import N_PARAMS, Model, get_model, param_matrix
+from engagerl.task import TaskConfig
+
+TCDS_FEATURES: tuple[float, ...] = (0.0, 1.0, 1.0, 0.0, 0.0)
+TRACE_FIELDS = ("engagement", "e_hat", "reward", "action", "param", "beta", "sigma")
+REPLAY_COLUMNS: tuple[str, ...] = (
+    *(f"q{j}" for j in range(1, 7)), *(f"act{j}" for j in range(1, 7)), "V", "delta",
+    *(f"pa{j}" for j in range(1, 7)), "sigma", "r_short", "r_mid", "meta",
+    *(f"kalman_v{j}" for j in range(1, 7)), *(f"kalman_cov{j}" for j in range(1, 7)),
+    "beta", "r_hat", "meta2", "rpe_q", *(f"sigma2q{j}" for j in range(1, 7)),
+    "ll_action", "ll_param",
+)
+# sigma^2_Q starts at 0: the logged runs of the original show 0.4 * delta^2 at each action's
+# first use (experiment41.csv rows 1-3), and the stored results of models 3 and 4 need it.
+SIGMA2Q_INIT = 0.0
+
+
+@dataclass(frozen=True)
+class AgentOptions:
+    """Options of the learners that are not per-run parameters."""
+
+    cacla: bool = False
+    """actor learns only when delta > 0 (CACLA) instead of on every delta (the original)"""
+    sigma2q_init: float = SIGMA2Q_INIT
+    features: tuple[float, ...] = TCDS_FEATURES
+    """the state feature vector of the single-state tasks"""
+
+
+@dataclass
+class SimResult:
+    model: str
+    runs: int
+    steps: int
+    mean_engagement: np.ndarray
+    mean_reward: np.ndarray
+    seconds: float
+    trace: dict[str, np.ndarray] | None = field(default=None, repr=False)
+
+    @property
+    def agent_steps_per_second(self) -> float:
+        return self.runs * self.steps / self.seconds if self.seconds > 0 else float("inf")
+
+    def summary(self) -> dict[str, object]:
+        e, r = self.mean_engagement, self.mean_reward
+        return {
+            "model": self.model,
+            "runs": self.runs,
+            "steps": self.steps,
+            "mean_engagement": float(e.mean()),
+            "std_engagement": float(e.std(ddof=1)) if self.runs > 1 else 0.0,
+            "mean_reward": float(r.mean()),
+            "std_reward": float(r.std(ddof=1)) if self.runs > 1 else 0.0,
+            "seconds": self.seconds,
+            "agent_steps_per_second": self.agent_steps_per_second,
+        }
+
+
+def sparse_features(features: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+    f = np.asarray(features, dtype=np.float64)
+    if f.ndim != 1 or f.size == 0 or not np.all(np.isfinite(f)):
+        raise UsageError("the feature vector must be a non-empty 1-D sequence of finite numbers")
+    idx = np.flatnonzero(f)
+    if idx.size == 0:  # an all-zero state: keep one (zero) feature so the learners have a size
+        idx = np.array([0])
+    return idx.astype(np.int64), f[idx].copy()
+
+
+def option_vector(model: Model, task: TaskConfig, agent: AgentOptions, kalman: bool | None = None
+                  ) -> np.ndarray:
+    opts = np.zeros(kernel.N_OPTS, dtype=np.int64)
+    opts[kernel.O_VALUES] = model.values_rule
+    opts[kernel.O_BETA] = model.beta_rule
+    opts[kernel.O_SIGMA] = model.sigma_rule
+    opts[kernel.O_KALMAN] = model.needs_kalman if kalman is None else kalman
+    opts[kernel.O_CACLA] = agent.cacla
+    opts[kernel.O_CONTINUOUS] = task.sampling == "continuous"
+    opts[kernel.O_HEADPOSE] = task.reward_source == "headpose"
+    return opts
+
+
+def simulate(
+    model: str,
+    params: Mapping[str, object] | None = None,
+    *,
+    runs: int = 1,
+    seed: int = 0,
+    task: TaskConfig | None = None,
+    run_ids: np.ndarray | None = None,
+    trace: bool = False,
+    agent: AgentOptions | None = None,
+) -> SimResult:
+    """Run `runs` independent runs of `model` on `task`.
+
+    ``params`` maps parameter names to a scalar or one value per run (missing names take
+    their defaults). Run i uses the random streams of (seed, run_ids[i]); run_ids defaults
+    to 0..runs-1, so a run's result never depends on the batch it is part of.
+    With ``trace=True`` the result carries per-step arrays (runs x (steps + 1)).
+    """
+    m = get_model(model)
+    task = task or TaskConfig()
+    agent = agent or AgentOptions()
+    if runs < 1:
+        raise UsageError(f"runs={runs} must be >= 1")
+    pm = param_matrix(dict(params or {}), runs)
+    if run_ids is None:
+        ids = np.arange(runs, dtype=np.uint64)
+    else:
+        ids = np.asarray(run_ids).astype(np.uint64)
+        if ids.shape != (runs,):
+            raise UsageError(f"run_ids must hold {runs} values")
+    a_star, mu_star = task.schedule_arrays()
+    s_idx, s_val = sparse_features(agent.features)
+    opts = option_vector(m, task, agent)
+    out_e = np.empty(runs)
+    out_r = np.empty(runs)
+    T = a_star.shape[0]
+    tr = np.empty((kernel.N_TRACE, runs, T + 1) if trace else (kernel.N_TRACE, 0, 0))
+    t0 = time.perf_counter()
+    kernel.simulate_batch(pm, ids, np.uint64(seed % 2**64), opts, task.vector(), task.yaws(),
+                          a_star, mu_star, s_idx, s_val, task.n_actions,
+                          float(agent.sigma2q_init), out_e, out_r, tr)
+    seconds = time.perf_counter() - t0
+    traces = {name: tr[k] for k, name in enumerate(TRACE_FIELDS)} if trace else None
+    return SimResult(m.name, runs, T, out_e, out_r, seconds, traces)
+
+
+def replay_log(
+    model: str,
+    params: Mapping[str, float] | None,
+    actions: np.ndarray,
+    thetas: np.ndarray,
+    rewards: np.ndarray,
+    *,
+    task: TaskConfig | None = None,
+    agent: AgentOptions | None = None,
+) -> dict[str, np.ndarray]:
+    """Replay a recorded sequence; row t of each array: after learning from step t.
+
+    ``actions`` are 1-based (as logged); element t is the decision executed at step t
+    (element 0, the initial decision, is only used for its log-likelihood).
+    Returns the trace columns of :data:`REPLAY_COLUMNS` (``ll_*`` in row t: the
+    log-likelihood of the decision executed at step t + 1).
+    """
+    m = get_model(model)
+    task = task or TaskConfig()
+    agent = agent or AgentOptions()
+    a = np.asarray(actions, dtype=np.int64) - 1
+    if a.size and (a.min() < 0 or a.max() >= task.n_actions):
+        raise UsageError(f"recorded actions must lie in 1..{task.n_actions}")
+    th = np.asarray(thetas, dtype=np.float64)
+    r = np.asarray(rewards, dtype=np.float64)
+    if not (a.shape == th.shape == r.shape) or a.ndim != 1 or a.size < 1:
+        raise UsageError("the recorded actions, parameters and rewards must be equal-length")
+    if not (np.all(np.isfinite(th)) and np.all(np.isfinite(r))):
+        raise UsageError("the recorded parameters and rewards must be finite")
+    if task.n_actions > 6:
+        raise UsageError("replay traces are laid out for at most 6 actions")
+    pm = param_matrix(dict(params or {}), 1)[0]
+    s_idx, s_val = sparse_features(agent.features)
+    opts = option_vector(m, task, agent, kalman=True)
+    out = np.full((a.size, kernel.N_REPLAY), np.nan)
+    kernel.replay(pm, opts, a, th, r, s_idx, s_val, task.vector(), task.n_actions,
+                  float(agent.sigma2q_init), out)
+    return {name: out[:, k] for k, name in enumerate(REPLAY_COLUMNS)}
+
+
+def drive(actions: np.ndarray, thetas: np.ndarray, *, task: TaskConfig | None = None,
+          seed: int = 0, run: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Engagement and reward of the task driven by a recorded sequence of decisions."""
+    task = task or TaskConfig()
+    a = np.asarray(actions, dtype=np.int64) - 1
+    th = np.asarray(thetas, dtype=np.float64)
+    a_star, mu_star = task.schedule_arrays()
+    if a.size - 1 > a_star.size:
+        raise UsageError(f"the log has {a.size - 1} steps but the task only {a_star.size}")
+    e = np.empty(a.size)
+    r = np.empty(a.size)
+    opts = option_vector(get_model("fixed"), task, AgentOptions())
+    kernel.drive_task(opts, task.vector(), task.yaws(), a, th, a_star, mu_star,
+                      np.uint64(seed % 2**64), np.uint64(run), e, r)
+    return e, r
+
+
+__all__ = ["N_PARAMS", "AgentOptions", "SimResult", "drive", "replay_log", "simulate"]

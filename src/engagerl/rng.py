@@ -1,0 +1,66 @@
+"""Counter-based random streams, one per (seed, run, stream), usable inside Numba kernels.
+
+Each stream is SplitMix64 (Steele, Lea & Flood 2014): the k-th output is ``mix(key + k * G)``
+with G the golden-ratio increment, so a run's numbers depend only on its key, never on how
+many other runs share the batch, the chunk or the worker. The key of a stream is a hash of
+the user's seed, the run's global index and the stream's number. Stream 0 is the agent's
+noise (action and parameter draws), stream 1 the simulated person's (head-pose samples).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_M1 = np.uint64(0xBF58476D1CE4E5B9)
+_M2 = np.uint64(0x94D049BB133111EB)
+_S30 = np.uint64(30)
+_S27 = np.uint64(27)
+_S31 = np.uint64(31)
+_S11 = np.uint64(11)
+_INV53 = 1.0 / 9007199254740992.0  # 2^-53
+
+AGENT_STREAM = 0
+HUMAN_STREAM = 1
+
+
+@numba.njit(cache=True, inline="always")
+def mix64(z: np.uint64) -> np.uint64:
+    """The SplitMix64 finaliser (a bijection on 64-bit words)."""
+    z = (z ^ (z >> _S30)) * _M1
+    z = (z ^ (z >> _S27)) * _M2
+    return z ^ (z >> _S31)
+
+
+@numba.njit(cache=True)
+def stream_key(seed: np.uint64, run: np.uint64, stream: np.uint64) -> np.uint64:
+    """Key of one stream: a hash of (seed, run, stream)."""
+    k = mix64(np.uint64(seed) + GOLDEN)
+    k = mix64(k ^ np.uint64(run))
+    return mix64(k + (np.uint64(stream) + np.uint64(1)) * GOLDEN)
+
+
+@numba.njit(cache=True, inline="always")
+def uniform(state: np.ndarray, k: int) -> float:
+    """Next number of stream k, uniform on the open interval (0, 1)."""
+    state[k] += GOLDEN
+    return (float(mix64(state[k]) >> _S11) + 0.5) * _INV53
+
+
+@numba.njit(cache=True, inline="always")
+def normal(state: np.ndarray, k: int) -> float:
+    """A standard normal number (Box-Muller; one of the pair is used)."""
+    u1 = uniform(state, k)
+    u2 = uniform(state, k)
+    return math.sqrt(-2.0 * math.log(u1)) * math.cos(2.0 * math.pi * u2)
+
+
+def new_state(seed: int, run: int) -> np.ndarray:
+    """The two streams (agent, person) of one run, ready for :func:`uniform`."""
+    st = np.empty(2, dtype=np.uint64)
+    for s in (AGENT_STREAM, HUMAN_STREAM):
+        st[s] = stream_key(np.uint64(seed % 2**64), np.uint64(run % 2**64), np.uint64(s))
+    return st
