@@ -21,7 +21,21 @@ import numpy as np
 
 from engagerl.errors import UsageError
 from engagerl.rng import HUMAN_STREAM, normal
-from engagerl.task import engagement_step
+from engagerl.task import (
+    T_EMAX,
+    T_EMIN,
+    T_ETA1,
+    T_ETA2,
+    T_HP_CORR,
+    T_HP_K,
+    T_HP_NOBS,
+    T_HP_WIDTH,
+    T_HP_WRONG,
+    T_LAM,
+    T_SIGMA_N,
+    engagement_step,
+    reward,
+)
 
 
 @numba.njit(cache=True, inline="always")
@@ -41,6 +55,20 @@ def implied_h(msd2: float, k: float, width: float, sigma_n: float, correct: bool
         msd2 = max(0.0, msd2 - sigma_n * sigma_n)
     d2 = msd2 / (k * k)
     return 2.0 * (math.exp(-d2 / (2.0 * width * width)) - 0.5)
+
+
+@numba.njit(cache=True, inline="always")
+def headpose_respond(rng, tv, a, theta, a_star, mu_star, e_hat):
+    """One trial of the head-pose channel: new estimate e_hat and the reward computed from it.
+
+    ``tv`` is the task vector (:meth:`engagerl.task.TaskConfig.vector`).
+    """
+    k = tv[T_HP_K]
+    spread = k * abs(theta - mu_star) if a == a_star else k * tv[T_HP_WRONG]
+    msd2 = sample_msd2(rng, spread, tv[T_SIGMA_N], int(tv[T_HP_NOBS]))
+    hh = implied_h(msd2, k, tv[T_HP_WIDTH], tv[T_SIGMA_N], tv[T_HP_CORR] != 0.0)
+    eh_new = engagement_step(e_hat, True, hh, tv[T_ETA1], tv[T_ETA2], tv[T_EMIN], tv[T_EMAX])
+    return eh_new, reward(eh_new, e_hat, tv[T_LAM], tv[T_EMIN], tv[T_EMAX])
 
 
 @dataclass

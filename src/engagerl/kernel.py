@@ -18,7 +18,7 @@ import math
 import numba
 import numpy as np
 
-from engagerl.headpose import implied_h, sample_msd2
+from engagerl.headpose import headpose_respond
 from engagerl.models import (
     B_META1,
     B_META2,
@@ -39,15 +39,9 @@ from engagerl.task import (
     T_EMIN,
     T_ETA1,
     T_ETA2,
-    T_HP_CORR,
-    T_HP_K,
-    T_HP_NOBS,
-    T_HP_WIDTH,
-    T_HP_WRONG,
     T_LAM,
     T_PMAX,
     T_PMIN,
-    T_SIGMA_N,
     T_STEP,
     T_WIDTH,
     engagement_step,
@@ -434,12 +428,8 @@ def task_respond(opts, tv, yaws, rng, a, theta, a_star, mu_star, e, e_hat):
     e_new = engagement_step(e, a == a_star, h, tv[T_ETA1], tv[T_ETA2], tv[T_EMIN], tv[T_EMAX])
     if not opts[O_HEADPOSE]:
         return e_new, e_new, reward(e_new, e, tv[T_LAM], tv[T_EMIN], tv[T_EMAX])
-    k = tv[T_HP_K]
-    spread = k * abs(theta - mu_star) if a == a_star else k * tv[T_HP_WRONG]
-    msd2 = sample_msd2(rng, spread, tv[T_SIGMA_N], int(tv[T_HP_NOBS]))
-    hh = implied_h(msd2, k, tv[T_HP_WIDTH], tv[T_SIGMA_N], tv[T_HP_CORR] != 0.0)
-    eh_new = engagement_step(e_hat, True, hh, tv[T_ETA1], tv[T_ETA2], tv[T_EMIN], tv[T_EMAX])
-    return e_new, eh_new, reward(eh_new, e_hat, tv[T_LAM], tv[T_EMIN], tv[T_EMAX])
+    eh_new, r = headpose_respond(rng, tv, a, theta, a_star, mu_star, e_hat)
+    return e_new, eh_new, r
 
 
 # ---------------------------------------------------------------------------------------

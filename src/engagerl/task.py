@@ -145,13 +145,15 @@ class TaskConfig:
         if self.block_length < 1 or self.blocks < 1:
             raise UsageError("task settings block_length and blocks must be >= 1")
         if not 1 <= self.n_actions <= MAX_ACTIONS:
-            raise UsageError(f"task setting n_actions={self.n_actions} must lie in 1..{MAX_ACTIONS}")
+            raise UsageError(f"task setting n_actions={self.n_actions} must lie in "
+                             f"1..{MAX_ACTIONS}")
         if self.hp_n_obs < 1:
             raise UsageError("task setting hp_n_obs must be >= 1")
         if len(self.cube_yaws) < self.n_actions:
             raise UsageError(f"cube_yaws needs {self.n_actions} values (one per action)")
         if self.sampling not in SAMPLING:
-            raise UsageError(f"task setting sampling={self.sampling!r}; valid: {', '.join(SAMPLING)}")
+            raise UsageError(f"task setting sampling={self.sampling!r}; "
+                             f"valid: {', '.join(SAMPLING)}")
         if self.reward_source not in REWARD_SOURCES:
             raise UsageError(f"task setting reward_source={self.reward_source!r}; "
                              f"valid: {', '.join(REWARD_SOURCES)}")
@@ -175,7 +177,8 @@ class TaskConfig:
         new: dict[str, object] = {}
         for key, text in overrides.items():
             if key not in kinds or key in ("a_star", "mu_star"):
-                raise UsageError(f"unknown task setting {key!r}; valid: {', '.join(task_setting_names())}")
+                raise UsageError(f"unknown task setting {key!r}; "
+                                 f"valid: {', '.join(task_setting_names())}")
             current = getattr(self, key)
             try:
                 if key == "schedule":

@@ -1,0 +1,174 @@
+"""The ``engagerl`` command line.
+
+Subcommands: ``run`` (batched runs of one model), ``replay`` (a model driven by a recorded
+interaction), ``bench`` (throughput), and those registered by the experiment and sweep
+modules (``reproduce``, ``calibrate``, ``sweep``, ``analyze``). A user mistake ends with a
+one-line message on stderr and exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from engagerl import __version__
+from engagerl.errors import UsageError
+
+Handler = Callable[[argparse.Namespace], int]
+
+# Modules that add subcommands: each has register(subparsers) -> None and sets
+# `handler` on its parsers with set_defaults(handler=...).
+PLUGIN_MODULES = ("engagerl.experiments.cli", "engagerl.sweep.cli")
+
+
+def _model_args(p: argparse.ArgumentParser) -> None:
+    from engagerl.models import MODELS, PRESETS
+
+    p.add_argument("--model", required=True, metavar="NAME",
+                   help=f"one of: {', '.join(MODELS)}")
+    p.add_argument("--preset", default="default", metavar="NAME",
+                   help=f"parameter preset: {', '.join(PRESETS)} (default: default)")
+    p.add_argument("--params", default=None, metavar="K=V,...",
+                   help="parameter overrides, e.g. gamma=0.9,tau1=20")
+    p.add_argument("--task", default=None, metavar="K=V,...",
+                   help="task setting overrides, e.g. blocks=3,sampling=continuous,"
+                        "schedule=6:-50/2:50")
+    p.add_argument("--cacla", action="store_true",
+                   help="actor learns only on delta > 0 (CACLA) instead of every delta")
+
+
+def resolve(args: argparse.Namespace):
+    """(model name, params, task, agent options) from the common arguments."""
+    from engagerl.engine import AgentOptions
+    from engagerl.models import DEFAULTS, check_params, get_model, parse_kv, preset_params, to_float
+    from engagerl.task import TaskConfig, task_setting_names
+
+    model = get_model(args.model)
+    params = preset_params(model.name, args.preset)
+    for k, v in parse_kv(args.params, DEFAULTS, "parameter").items():
+        params[k] = to_float(k, v)
+    check_params(params)
+    task = TaskConfig().with_overrides(parse_kv(args.task, tuple(task_setting_names()),
+                                                "task setting"))
+    return model.name, params, task, AgentOptions(cacla=args.cacla)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from engagerl.engine import simulate
+    from engagerl.io import write_csv_atomic
+
+    name, params, task, agent = resolve(args)
+    if args.runs < 1:
+        raise UsageError("--runs must be >= 1")
+    res = simulate(name, params, runs=args.runs, seed=args.seed, task=task, agent=agent)
+    summary = res.summary()
+    summary["preset"] = args.preset
+    summary["seed"] = args.seed
+    if args.out:
+        write_csv_atomic(args.out, {"run": np.arange(args.runs),
+                                    "mean_engagement": res.mean_engagement,
+                                    "mean_reward": res.mean_reward})
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"model {name} (preset {args.preset}), {args.runs} runs x {res.steps} steps, "
+              f"seed {args.seed}")
+        print(f"  engagement  {summary['mean_engagement']:.4f} +- {summary['std_engagement']:.4f}"
+              "  (mean +- std over runs of each run's mean)")
+        print(f"  reward      {summary['mean_reward']:.4f} +- {summary['std_reward']:.4f}")
+        print(f"  {res.seconds:.3f} s, {res.agent_steps_per_second:.3g} agent-steps/s")
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from engagerl.replay import replay_file
+
+    name, params, task, agent = resolve(args)
+    info = replay_file(name, params, args.log, args.out, task=task, agent=agent)
+    print(f"replayed {info['steps']} steps of {args.log} with model {name}: "
+          f"log-likelihood actions {info['ll_action']:.4f}, parameters {info['ll_param']:.4f}; "
+          f"trace written to {args.out}")
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from engagerl.bench import format_table, run_bench
+
+    rows = run_bench(models=args.models.split(",") if args.models else None,
+                     sizes=[int(x) for x in args.sizes.split(",")], steps=args.steps)
+    if args.json:
+        print(json.dumps(rows))
+    else:
+        print(format_table(rows))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="engagerl",
+        description="Hybrid RL with meta-learned exploration for engagement-driven interaction.")
+    parser.add_argument("--version", action="version", version=f"engagerl {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = sub.add_parser("run", help="run a model on the TCDS task, many runs in one batch")
+    _model_args(p)
+    p.add_argument("--runs", type=int, default=100, help="independent runs (default 100)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--out", default=None, metavar="RUNS.csv",
+                   help="write one row per run: run, mean_engagement, mean_reward")
+    p.set_defaults(handler=cmd_run)
+
+    p = sub.add_parser("replay", help="drive a model with a recorded interaction (model fitting)")
+    _model_args(p)
+    p.add_argument("--log", required=True, metavar="FILE.csv",
+                   help="recorded steps with columns prev_action (1..6), prev_param, reward")
+    p.add_argument("--out", required=True, metavar="TRACE.csv", help="internal trace to write")
+    p.set_defaults(handler=cmd_replay)
+
+    p = sub.add_parser("bench", help="agent-steps per second of each model, and peak memory")
+    p.add_argument("--models", default=None, help="comma-separated models (default: all)")
+    p.add_argument("--sizes", default="1,1000,100000", help="batch sizes R (default 1,1000,100000)")
+    p.add_argument("--steps", type=int, default=5000, help="steps per run (default 5000)")
+    p.add_argument("--json", action="store_true", help="print the table as JSON")
+    p.set_defaults(handler=cmd_bench)
+
+    for mod_name in PLUGIN_MODULES:
+        try:
+            mod = importlib.import_module(mod_name)
+        except ModuleNotFoundError as exc:
+            if exc.name and mod_name.startswith(exc.name):
+                continue  # that part of the package is not there
+            raise
+        mod.register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    handler: Handler | None = getattr(args, "handler", None)
+    if handler is None:
+        parser.print_help()
+        return 2
+    try:
+        return handler(args)
+    except UsageError as exc:
+        print(f"engagerl {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except ModuleNotFoundError as exc:
+        print(f"engagerl {args.command}: error: this command needs the optional package "
+              f"{exc.name!r}; install it with: pip install 'engagerl[all]'", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"engagerl {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

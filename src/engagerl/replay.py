@@ -1,0 +1,63 @@
+"""Replay a recorded interaction through a model (for fitting models to recorded data)."""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+
+from engagerl.engine import REPLAY_COLUMNS, AgentOptions, replay_log
+from engagerl.errors import UsageError
+from engagerl.io import write_csv_atomic
+from engagerl.task import TaskConfig
+
+REQUIRED = ("prev_action", "prev_param", "reward")
+
+
+def read_log(path: str | Path) -> dict[str, np.ndarray]:
+    """Columns prev_action, prev_param, reward of a recorded log (row 0: the initial state)."""
+    p = Path(path)
+    if not p.is_file():
+        raise UsageError(f"log file {str(p)!r} does not exist")
+    with p.open(newline="") as fh:
+        reader = csv.DictReader(fh)
+        header = reader.fieldnames or []
+        missing = [c for c in REQUIRED if c not in header]
+        if missing:
+            raise UsageError(f"log {str(p)!r} lacks column(s) {', '.join(missing)}; "
+                             f"a log needs {', '.join(REQUIRED)}")
+        cols: dict[str, list[float]] = {c: [] for c in REQUIRED}
+        for line, row in enumerate(reader, start=2):
+            for c in REQUIRED:
+                try:
+                    x = float(row[c])
+                except (TypeError, ValueError):
+                    raise UsageError(f"log {str(p)!r} line {line}: {c}={row[c]!r} is not a "
+                                     "number") from None
+                if not math.isfinite(x):
+                    raise UsageError(f"log {str(p)!r} line {line}: {c} is not finite")
+                cols[c].append(x)
+    if not cols["reward"]:
+        raise UsageError(f"log {str(p)!r} has no rows")
+    a = np.asarray(cols["prev_action"])
+    if np.any(a != np.round(a)):
+        raise UsageError(f"log {str(p)!r}: prev_action must hold whole action numbers 1..6")
+    return {"prev_action": a.astype(np.int64), "prev_param": np.asarray(cols["prev_param"]),
+            "reward": np.asarray(cols["reward"])}
+
+
+def replay_file(model: str, params: dict[str, float], log: str | Path, out: str | Path, *,
+                task: TaskConfig | None = None, agent: AgentOptions | None = None
+                ) -> dict[str, float]:
+    """Replay `log` through `model`, write the trace CSV to `out`; returns log-likelihoods."""
+    rec = read_log(log)
+    tr = replay_log(model, params, rec["prev_action"], rec["prev_param"], rec["reward"],
+                    task=task, agent=agent)
+    n = rec["reward"].size
+    columns: dict[str, np.ndarray] = {"step": np.arange(n)}
+    columns.update({c: tr[c] for c in REPLAY_COLUMNS})
+    write_csv_atomic(out, columns)
+    return {"steps": n - 1, "ll_action": float(np.nansum(tr["ll_action"])),
+            "ll_param": float(np.nansum(tr["ll_param"]))}
