@@ -1,0 +1,197 @@
+"""From a sweep to numbered settings, their parameter values, chunks and work units.
+
+Setting ``i`` (0 <= i < n_settings) decomposes as ``i = (g * n_list + l) * n_random + s``:
+g indexes the grid (C order over the [grid] axes, the last fastest), l the row of [list],
+s the random sample. Its random values come from block ``b = i // RANDOM_BLOCK`` of the
+sampler: ``Generator(PCG64(SeedSequence(seed, spawn_key=(SAMPLER_KEY, b))))`` draws a
+``RANDOM_BLOCK x n_ranges`` array of uniforms ``u`` in [0, 1) in one go, and row
+``i % RANDOM_BLOCK`` maps to ``x = high - (high - low) u`` (or the same in log space), a
+value in (low, high]. Its runs use ``seed`` and ``run_ids = i * runs + r``. Nothing
+here depends on the chunk size, so neither do the results.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from engagerl.engine import AgentOptions
+from engagerl.sweep.spec import SweepSpec
+from engagerl.task import TaskConfig
+
+RANDOM_BLOCK = 1 << 16
+SAMPLER_KEY = 0x5EED  # spawn-key tag of the parameter sampler (the engine's streams are separate)
+TARGET_CHUNK_STEPS = 10_000_000  # agent-steps per chunk by default: a few seconds on one core
+
+
+@dataclass(frozen=True)
+class WorkUnit:
+    """One chunk, self-contained: everything a worker needs to run it (picklable)."""
+
+    model: str
+    params: dict[str, float]
+    """values of the parameters that are not swept"""
+    names: tuple[str, ...]
+    values: np.ndarray
+    """(stop - start) x len(names): the swept values of each setting"""
+    start: int
+    stop: int
+    runs: int
+    seed: int
+    task: TaskConfig
+    agent: AgentOptions
+    digest: str
+    """hash of the chunk's resolved settings and the sweep's identity"""
+
+    @property
+    def n_settings(self) -> int:
+        return self.stop - self.start
+
+    @property
+    def agent_steps(self) -> int:
+        return self.n_settings * self.runs * self.task.steps
+
+    def run_ids(self) -> np.ndarray:
+        """``setting * runs + r`` for each run of each setting, setting-major."""
+        settings = np.arange(self.start, self.stop, dtype=np.uint64)
+        r = np.arange(self.runs, dtype=np.uint64)
+        return (settings[:, None] * np.uint64(self.runs) + r[None, :]).ravel()
+
+    def run_params(self) -> dict[str, object]:
+        """The engine's params: the fixed ones as scalars, the swept ones one value per run."""
+        out: dict[str, object] = dict(self.params)
+        for j, name in enumerate(self.names):
+            out[name] = np.repeat(self.values[:, j], self.runs)
+        return out
+
+
+class Plan:
+    """The settings of a sweep, addressable by index without materialising them all."""
+
+    def __init__(self, spec: SweepSpec) -> None:
+        self.spec = spec
+        self.identity = spec.identity()
+        self.names = spec.swept_names
+        self.n_settings = spec.n_settings
+        self._grid_values = [np.asarray(a.values, dtype=np.float64) for a in spec.grid]
+        self._list_values = (np.column_stack([a.values for a in spec.listed])
+                             if spec.listed else np.empty((1, 0)))
+        self._low = np.array([r.low for r in spec.random], dtype=np.float64)
+        self._high = np.array([r.high for r in spec.random], dtype=np.float64)
+        self._log = np.array([r.log for r in spec.random], dtype=bool)
+        self._fixed = {k: float(v) for k, v in spec.params.items() if k not in self.names}
+        self._agent = AgentOptions(cacla=spec.cacla)
+
+    # -- values -------------------------------------------------------------------------
+    def values(self, start: int, stop: int) -> np.ndarray:
+        """Swept values of settings start..stop-1, (stop - start) x len(names), float64."""
+        if not 0 <= start <= stop <= self.n_settings:
+            raise IndexError(f"settings {start}..{stop} outside 0..{self.n_settings}")
+        idx = np.arange(start, stop, dtype=np.int64)
+        spec = self.spec
+        cols: list[np.ndarray] = []
+        if spec.grid:
+            g = idx // (spec.n_list * spec.n_random)
+            coords = np.unravel_index(g, spec.grid_shape)
+            cols.extend(v[c] for v, c in zip(self._grid_values, coords, strict=True))
+        if spec.listed:
+            row = (idx // spec.n_random) % spec.n_list
+            cols.extend(self._list_values[row, j] for j in range(self._list_values.shape[1]))
+        if spec.random:
+            u = self._uniforms(start, stop)
+            cols.extend(self._map_uniforms(u).T)
+        if not cols:
+            return np.empty((stop - start, 0), dtype=np.float64)
+        return np.ascontiguousarray(np.column_stack(cols), dtype=np.float64)
+
+    def _uniforms(self, start: int, stop: int) -> np.ndarray:
+        k = len(self.spec.random)
+        out = np.empty((stop - start, k), dtype=np.float64)
+        pos = start
+        while pos < stop:
+            block, offset = divmod(pos, RANDOM_BLOCK)
+            take = min(stop - pos, RANDOM_BLOCK - offset)
+            out[pos - start: pos - start + take] = _uniform_block(self.spec.seed, block, k)[
+                offset: offset + take]
+            pos += take
+        return out
+
+    def _map_uniforms(self, u: np.ndarray) -> np.ndarray:
+        low, high = self._low, self._high
+        lin = high - (high - low) * u
+        with np.errstate(divide="ignore", invalid="ignore"):
+            llow = np.log(np.where(self._log, low, 1.0))
+            lhigh = np.log(np.where(self._log, high, 1.0))
+            logv = np.exp(lhigh - (lhigh - llow) * u)
+        x = np.where(self._log, logv, lin)
+        return np.clip(x, low, high)
+
+    # -- chunks -------------------------------------------------------------------------
+    def default_chunk_size(self) -> int:
+        per_setting = self.spec.runs * self.spec.steps
+        return int(max(1, min(self.n_settings, TARGET_CHUNK_STEPS // max(per_setting, 1))))
+
+    def chunks(self, chunk_size: int) -> list[tuple[int, int]]:
+        """The nominal chunks: [k * size, (k + 1) * size) clipped to the settings."""
+        if chunk_size < 1:
+            raise ValueError("chunk_size must be >= 1")
+        return [(a, min(a + chunk_size, self.n_settings))
+                for a in range(0, self.n_settings, chunk_size)]
+
+    def pending(self, covered: list[tuple[int, int]], chunk_size: int) -> list[tuple[int, int]]:
+        """The nominal chunks minus the settings already covered by finished chunk files.
+
+        With an unchanged chunk size this is the unfinished chunks; after a change it also
+        yields the uncovered parts of partly covered chunks, so nothing runs twice.
+        """
+        return subtract_intervals(self.chunks(chunk_size), covered)
+
+    def digest(self, start: int, stop: int, values: np.ndarray | None = None) -> str:
+        """Hash of a chunk: the sweep identity, its settings' indices and their values."""
+        if values is None:
+            values = self.values(start, stop)
+        h = hashlib.sha256()
+        h.update(self.identity.encode())
+        h.update(f"|{start}|{stop}|{','.join(self.names)}|".encode())
+        h.update(np.ascontiguousarray(values, dtype="<f8").tobytes())
+        return h.hexdigest()[:16]
+
+    def unit(self, start: int, stop: int) -> WorkUnit:
+        values = self.values(start, stop)
+        return WorkUnit(model=self.spec.model, params=dict(self._fixed), names=self.names,
+                        values=values, start=start, stop=stop, runs=self.spec.runs,
+                        seed=self.spec.seed, task=self.spec.task, agent=self._agent,
+                        digest=self.digest(start, stop, values))
+
+
+@lru_cache(maxsize=4)
+def _uniform_block(seed: int, block: int, k: int) -> np.ndarray:
+    ss = np.random.SeedSequence(seed, spawn_key=(SAMPLER_KEY, block))
+    u = np.random.Generator(np.random.PCG64(ss)).random((RANDOM_BLOCK, k))
+    u.setflags(write=False)
+    return u
+
+
+def subtract_intervals(intervals: list[tuple[int, int]], covered: list[tuple[int, int]]
+                       ) -> list[tuple[int, int]]:
+    """Parts of each half-open interval not inside any covered interval, in order."""
+    cov = sorted((a, b) for a, b in covered if b > a)
+    out: list[tuple[int, int]] = []
+    j = 0
+    for a, b in intervals:
+        while j < len(cov) and cov[j][1] <= a:
+            j += 1
+        pos = a
+        k = j
+        while pos < b and k < len(cov) and cov[k][0] < b:
+            ca, cb = cov[k]
+            if ca > pos:
+                out.append((pos, ca))
+            pos = max(pos, cb)
+            k += 1
+        if pos < b:
+            out.append((pos, b))
+    return out
