@@ -91,6 +91,27 @@ def test_two_local_worker_processes_give_the_same_results(tmp_path, small, small
     assert_same_results(results(tmp_path / "o"), results(small_dir))
 
 
+def test_local_pool_survives_a_killed_worker_process(tmp_path):
+    spec = spec_of(LONG)
+    ex = LocalExecutor(2)
+    killed = []
+
+    def kill_one_worker(unit, res, path):
+        if len(chunk_files(tmp_path / "o")) >= 3 and not killed and ex._pool is not None:
+            pid = next(iter(ex._pool._processes))
+            os.kill(pid, signal.SIGKILL)
+            killed.append(pid)
+
+    report = run_sweep(spec, tmp_path / "o", executor=ex, progress=False,
+                       on_chunk=kill_one_worker)
+    assert killed and ex.restarts == 1
+    assert report.complete and report.new_chunks == 40 and not temp_files(tmp_path / "o")
+    df = results(tmp_path / "o")
+    assert list(df["setting"]) == list(range(160))
+    e, _ = reference(spec)
+    np.testing.assert_array_equal(np.stack(df["engagement_runs"].to_numpy()), e)
+
+
 def test_interrupted_sweep_resumes_without_loss_or_duplicates(tmp_path, small, small_dir):
     spec, _ = small
     out = tmp_path / "o"
