@@ -87,6 +87,10 @@ def option_vector(model: Model, task: TaskConfig, agent: AgentOptions, kalman: b
     opts[kernel.O_CACLA] = agent.cacla
     opts[kernel.O_CONTINUOUS] = task.sampling == "continuous"
     opts[kernel.O_HEADPOSE] = task.reward_source == "headpose"
+    everything = kalman is True  # a replay traces every learner
+    opts[kernel.O_NEED_S2Q] = everything or model.needs_sigma2q
+    opts[kernel.O_NEED_M1] = everything or model.needs_m1
+    opts[kernel.O_NEED_M2] = everything or model.needs_m2
     return opts
 
 

@@ -59,7 +59,11 @@ N_SCALARS = 10
 
 # Option flags (int vector `opts`).
 O_VALUES, O_BETA, O_SIGMA, O_KALMAN, O_CACLA, O_CONTINUOUS, O_HEADPOSE = range(7)
-N_OPTS = 7
+# Which optional learners to run: a model that does not read a quantity skips it (a replay
+# computes them all). Besides saving work, this keeps the hot loop away from quantities
+# that decay geometrically into subnormal numbers, on which arithmetic is ~100x slower.
+O_NEED_S2Q, O_NEED_M1, O_NEED_M2 = 7, 8, 9
+N_OPTS = 10
 
 SIGMA_FLOOR = 0.1
 SIGMOID_RATIO = 19.0  # sigma(0) = sigma_max / 20: sigma_0 = 1 for a range of 200
@@ -190,11 +194,14 @@ def agent_learn(p, opts, agent, work, a, theta, r, s_idx, s_val, n_idx, n_val):
     WQ, wC, WA, s2q, kv, P, sc = agent
     L, Y = work[4], work[5]
     # Reward running averages and meta-parameters (Eq. 7 of the seed paper).
-    sc[S_R_SHORT] += (r - sc[S_R_SHORT]) / p[P_TAU1]
-    sc[S_R_LONG] += (sc[S_R_SHORT] - sc[S_R_LONG]) / p[P_TAU2]
-    sc[S_M1] += p[P_MU] * (sc[S_R_SHORT] - sc[S_R_LONG])
-    sc[S_R_HAT] += (r - sc[S_R_HAT]) / p[P_TAU2]
-    sc[S_M2] += p[P_MU] * (sc[S_R_SHORT] - sc[S_R_HAT])
+    if opts[O_NEED_M1] or opts[O_NEED_M2]:
+        sc[S_R_SHORT] += (r - sc[S_R_SHORT]) / p[P_TAU1]
+    if opts[O_NEED_M1]:
+        sc[S_R_LONG] += (sc[S_R_SHORT] - sc[S_R_LONG]) / p[P_TAU2]
+        sc[S_M1] += p[P_MU] * (sc[S_R_SHORT] - sc[S_R_LONG])
+    if opts[O_NEED_M2]:
+        sc[S_R_HAT] += (r - sc[S_R_HAT]) / p[P_TAU2]
+        sc[S_M2] += p[P_MU] * (sc[S_R_SHORT] - sc[S_R_HAT])
     gamma = p[P_GAMMA]
     if opts[O_KALMAN]:
         ktd_update(kv, P, a, r, gamma, p[P_KAPPA], p[P_VAR_OBS], L, Y)
@@ -207,7 +214,8 @@ def agent_learn(p, opts, agent, work, a, theta, r, s_idx, s_val, n_idx, n_val):
             qmax = q
     dq = r + gamma * qmax - _dot_col(s_idx, s_val, WQ, a)
     aq = p[P_ALPHA_Q]
-    s2q[a] = (1.0 - aq) * s2q[a] + aq * dq * dq
+    if opts[O_NEED_S2Q]:
+        s2q[a] = (1.0 - aq) * s2q[a] + aq * dq * dq
     for k in range(s_idx.shape[0]):
         WQ[s_idx[k], a] += aq * dq * s_val[k]
     # Critic (Eq. 5).
@@ -231,7 +239,11 @@ def agent_learn(p, opts, agent, work, a, theta, r, s_idx, s_val, n_idx, n_val):
 # Deciding: SPEC.md A.2 step 7.
 @numba.njit(cache=True, inline="always")
 def agent_policy(p, opts, agent, work, s_idx, s_val):
-    """Outputs in state s, the KTD prediction, beta and the softmax probabilities."""
+    """Outputs in state s, the KTD prediction, beta and the softmax weights (returns their sum).
+
+    The weights are left unnormalised: dividing underflowed terms would make subnormal
+    numbers, on which arithmetic is slow; draws compare against u * total instead.
+    """
     WQ, wC, WA, s2q, kv, P, sc = agent
     Q, ACT, vals, probs = work[0], work[1], work[2], work[3]
     n_actions = WQ.shape[1]
@@ -278,8 +290,7 @@ def agent_policy(p, opts, agent, work, s_idx, s_val):
             x = math.exp(beta * vals[j] - vmax)
             probs[j] = x
             total += x
-    for j in range(n_actions):
-        probs[j] /= total
+    return total
 
 
 @numba.njit(cache=True, inline="always")
@@ -309,16 +320,18 @@ def agent_sigma(p, opts, agent, a, sigma_max):
 
 
 @numba.njit(cache=True, inline="always")
-def draw_index(probs, u):
-    """First index whose cumulative probability reaches u (the last one if rounding says none)."""
+def draw_index(weights, total, u):
+    """First index whose cumulative weight reaches u * total (the last positive one if
+    rounding says none): the original's inverse-CDF draw."""
     c = 0.0
-    n = probs.shape[0]
+    n = weights.shape[0]
+    target = u * total
     for j in range(n):
-        c += probs[j]
-        if c >= u:
+        c += weights[j]
+        if c >= target:
             return j
     for j in range(n - 1, -1, -1):
-        if probs[j] > 0.0:
+        if weights[j] > 0.0:
             return j
     return n - 1
 
@@ -412,8 +425,8 @@ def draw_param(opts, rng, center, sigma, tv, n_grid, wbuf):
 @numba.njit(cache=True, inline="always")
 def agent_decide(p, opts, agent, work, rng, s_idx, s_val, tv, n_grid, sigma_max):
     """Take the next decision (a, theta) in state s."""
-    agent_policy(p, opts, agent, work, s_idx, s_val)
-    a = draw_index(work[3], uniform(rng, AGENT_STREAM))
+    total = agent_policy(p, opts, agent, work, s_idx, s_val)
+    a = draw_index(work[3], total, uniform(rng, AGENT_STREAM))
     sigma = agent_sigma(p, opts, agent, a, sigma_max)
     theta = draw_param(opts, rng, work[1][a], sigma, tv, n_grid, work[6])
     return a, theta
@@ -529,7 +542,9 @@ def replay(p, opts, rec_a, rec_theta, rec_r, s_idx, s_val, tv, n_actions, sigma2
         if t > 0:
             agent_learn(p, opts, agent, work, rec_a[t], rec_theta[t], rec_r[t], s_idx, s_val,
                         s_idx, s_val)
-        agent_policy(p, opts, agent, work, s_idx, s_val)
+        total = agent_policy(p, opts, agent, work, s_idx, s_val)
+        for j in range(n_actions):
+            probs[j] /= total
         row = out[t]
         for j in range(n_actions):
             row[RP_Q + j] = Q[j]

@@ -61,6 +61,18 @@ class Model:
     description: str
 
     @property
+    def needs_sigma2q(self) -> bool:
+        return self.values_rule == V_Q_SIGMA2 or self.sigma_rule in (S_SIGMA2Q, S_SIGMA2Q_META1)
+
+    @property
+    def needs_m1(self) -> bool:
+        return self.beta_rule == B_META1 or self.sigma_rule in (S_META1, S_SIGMA2Q_META1)
+
+    @property
+    def needs_m2(self) -> bool:
+        return self.beta_rule == B_META2 or self.sigma_rule == S_META2
+
+    @property
     def needs_kalman(self) -> bool:
         return self.values_rule in (V_KALMAN_BONUS, V_KALMAN_UNCERTAINTY) or (
             self.sigma_rule == S_KALMAN
