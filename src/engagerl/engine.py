@@ -132,8 +132,8 @@ def simulate(
     T = a_star.shape[0]
     tr = np.empty((kernel.N_TRACE, runs, T + 1) if trace else (kernel.N_TRACE, 0, 0))
     t0 = time.perf_counter()
-    kernel.simulate_batch(pm, ids, np.uint64(seed % 2**64), opts, task.vector(), task.yaws(),
-                          a_star, mu_star, s_idx, s_val, task.n_actions,
+    kernel.simulate_batch(pm, ids, np.uint64(seed % 2**64), opts, task.vector(), a_star,
+                          mu_star, s_idx, s_val, len(agent.features), task.n_actions,
                           float(agent.sigma2q_init), out_e, out_r, tr)
     seconds = time.perf_counter() - t0
     traces = {name: tr[k] for k, name in enumerate(TRACE_FIELDS)} if trace else None
@@ -175,8 +175,14 @@ def replay_log(
     s_idx, s_val = sparse_features(agent.features)
     opts = option_vector(m, task, agent, kalman=True)
     out = np.full((a.size, kernel.N_REPLAY), np.nan)
-    kernel.replay(pm, opts, a, th, r, s_idx, s_val, task.vector(), task.n_actions,
-                  float(agent.sigma2q_init), out)
+    W, vec, sc = kernel.new_state(len(agent.features), task.n_actions, task.grid().size,
+                                  float(agent.sigma2q_init))
+    tv = task.vector()
+    a_star, mu_star = task.schedule_arrays()
+    hrng = np.zeros(2, dtype=np.uint64)
+    kernel.agent_run(pm, opts, tv, s_idx, s_val, s_idx, s_val, a_star, mu_star, W, vec, sc,
+                     hrng, tv.copy(), np.uint64(0), a.size - 1, True, False, False, a, th, r,
+                     np.empty((kernel.N_TRACE, 0, 0)), 0, out)
     return {name: out[:, k] for k, name in enumerate(REPLAY_COLUMNS)}
 
 
@@ -192,7 +198,7 @@ def drive(actions: np.ndarray, thetas: np.ndarray, *, task: TaskConfig | None = 
     e = np.empty(a.size)
     r = np.empty(a.size)
     opts = option_vector(get_model("fixed"), task, AgentOptions())
-    kernel.drive_task(opts, task.vector(), task.yaws(), a, th, a_star, mu_star,
+    kernel.drive_task(opts, task.vector(), a, th, a_star, mu_star,
                       np.uint64(seed % 2**64), np.uint64(run), e, r)
     return e, r
 

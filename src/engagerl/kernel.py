@@ -1,12 +1,19 @@
-"""The hot path: one agent step as small jitted functions, and the batched loop over runs.
+"""The hot path: the agent's step loop, shared by batched runs, replays and the online agent.
 
 One step follows the original's order (SPEC.md A.2): the task answers the decision taken at
 the end of the previous step; the reward averages and meta-parameters move (Eq. 7-8 of the
 seed paper); KTD-Q, Q-learning (Eq. 1-2), the critic (Eq. 5) and the actor (Eq. 6) learn;
 then the next decision is taken (softmax, Eq. 3; Gaussian exploration, Eq. 4).
 
-Per-run learned state lives in a handful of small arrays (``AgentState`` below); the
-per-run hyper-parameters are a row of the parameter matrix (columns: ``models.PARAM_NAMES``).
+Learners are linear in a state feature vector: row j < A of ``W`` holds the Q-weights of
+action j, row A + j the actor weights of action j, row 2A the critic weights.
+
+Why the loop is one function over flat arrays: in Numba every array handed to a function
+(even an inlined one) costs atomic reference-count updates, and arrays shared by all
+threads turn those into cache-line traffic between cores. So the loop takes its arrays
+once per run, keeps scalars in locals, and calls only scalar helpers (the equations, as
+small pure functions in :mod:`engagerl.task`, :mod:`engagerl.rng` and below).
+
 Every run draws from its own counter-based streams (:mod:`engagerl.rng`), so its result is
 the same alone or in a batch of any size, on any number of threads.
 """
@@ -25,14 +32,13 @@ from engagerl.models import (
     S_FIXED,
     S_KALMAN,
     S_META1,
-    S_META2,
     S_SIGMA2Q,
     S_SIGMA2Q_META1,
     V_KALMAN_BONUS,
     V_KALMAN_UNCERTAINTY,
     V_Q_SIGMA2,
 )
-from engagerl.rng import AGENT_STREAM, normal, stream_key, uniform
+from engagerl.rng import GOLDEN, mix64, stream_key, to_unit
 from engagerl.task import (
     T_E0,
     T_EMAX,
@@ -53,10 +59,6 @@ from engagerl.task import (
 P_BETA, P_GAMMA, P_ALPHA_Q, P_ALPHA_C, P_ALPHA_A, P_SIGMA, P_GAIN, P_BONUS = range(8)
 P_ETA, P_KAPPA, P_VAR_OBS, P_TAU1, P_TAU2, P_MU = range(8, 14)
 
-# Scalars of the agent state.
-S_R_SHORT, S_R_LONG, S_R_HAT, S_M1, S_M2, S_BETA, S_SIGMA, S_V, S_DELTA, S_DELTA_Q = range(10)
-N_SCALARS = 10
-
 # Option flags (int vector `opts`).
 O_VALUES, O_BETA, O_SIGMA, O_KALMAN, O_CACLA, O_CONTINUOUS, O_HEADPOSE = range(7)
 # Which optional learners to run: a model that does not read a quantity skips it (a replay
@@ -65,287 +67,162 @@ O_VALUES, O_BETA, O_SIGMA, O_KALMAN, O_CACLA, O_CONTINUOUS, O_HEADPOSE = range(7
 O_NEED_S2Q, O_NEED_M1, O_NEED_M2 = 7, 8, 9
 N_OPTS = 10
 
+# Scalars of the learned state (array `sc`), kept between calls of the online agent.
+(C_R_SHORT, C_R_LONG, C_R_HAT, C_M1, C_M2, C_BETA, C_SIGMA, C_V, C_DELTA, C_DELTA_Q, C_E,
+ C_E_HAT, C_A, C_THETA, C_J, C_MU_TAB) = range(16)
+N_SCALARS = 16
+
 SIGMA_FLOOR = 0.1
 SIGMOID_RATIO = 19.0  # sigma(0) = sigma_max / 20: sigma_0 = 1 for a range of 200
 SIGMA_MAX_FRACTION = 0.1  # 0.1 M, M the parameter range (Eq. 8 of the seed paper)
 LOGIT_CAP = 700.0
 PROB_FLOOR = 1e-100
-_GRID_TINY = 1e-20  # relative weight below which a grid point is left out of the draw
+GRID_TINY = 1e-20  # relative weight below which a grid point is left out of a draw
+_LN_GRID_TINY = -math.log(GRID_TINY)
+
+# Trace fields of batched runs.
+TR_E, TR_EHAT, TR_R, TR_A, TR_THETA, TR_BETA, TR_SIGMA = range(7)
+N_TRACE = 7
+
+# Columns of a replay trace.
+RP_Q, RP_ACT = 0, 6
+RP_V, RP_DELTA = 12, 13
+RP_PA = 14
+RP_SIGMA, RP_R_SHORT, RP_R_MID, RP_META = 20, 21, 22, 23
+RP_KV, RP_KCOV = 24, 30
+RP_BETA, RP_R_HAT, RP_META2, RP_DELTA_Q = 36, 37, 38, 39
+RP_S2Q = 40
+RP_LL_A, RP_LL_P = 46, 47
+N_REPLAY = 48
 
 
 # ---------------------------------------------------------------------------------------
-# Learned state
+# Layout of the per-run work vector `vec` for A actions and G grid points.
 @numba.njit(cache=True)
-def new_agent(n_features: int, n_actions: int, sigma2q_init: float):
-    """Fresh learned state: weights at 0, P = I, sigma^2_Q at its initial value."""
-    WQ = np.zeros((n_features, n_actions))
-    wC = np.zeros(n_features)
-    WA = np.zeros((n_features, n_actions))
-    s2q = np.full(n_actions, sigma2q_init)
-    kv = np.zeros(n_actions)
-    P = np.eye(n_actions)
+def vec_layout(A: int, G: int):
+    """Offsets (Q, ACT, softmax weights, sigma^2_Q, v, P, L, Y, grid buffer, H table, size)."""
+    q = 0
+    act = q + A
+    w = act + A
+    s2q = w + A
+    kv = s2q + A
+    P = kv + A
+    L = P + A * A
+    Y = L + A * A
+    g = Y + 2 * A + 1
+    h = g + G
+    return q, act, w, s2q, kv, P, L, Y, g, h, h + G
+
+
+def new_state(n_features: int, n_actions: int, n_grid: int, sigma2q_init: float):
+    """Fresh learned state (weights at 0, P = I, sigma^2_Q at its initial value)."""
+    return _new_state(n_features, n_actions, n_grid, sigma2q_init)
+
+
+@numba.njit(cache=True)
+def _new_state(n_features, n_actions, n_grid, sigma2q_init):
+    W = np.zeros((2 * n_actions + 1, n_features))
+    off = vec_layout(n_actions, n_grid)
+    vec = np.zeros(off[10])
+    for j in range(n_actions):
+        vec[off[3] + j] = sigma2q_init
+        vec[off[5] + j * n_actions + j] = 1.0
     sc = np.zeros(N_SCALARS)
-    return WQ, wC, WA, s2q, kv, P, sc
+    sc[C_MU_TAB] = np.nan
+    return W, vec, sc
 
 
-@numba.njit(cache=True)
-def new_work(n_actions: int, n_grid: int):
-    """Scratch arrays: outputs Q, ACT, softmax values and probabilities, KTD and grid space."""
-    Q = np.zeros(n_actions)
-    ACT = np.zeros(n_actions)
-    vals = np.zeros(n_actions)
-    probs = np.zeros(n_actions)
-    L = np.zeros((n_actions, n_actions))
-    Y = np.zeros(2 * n_actions + 1)
-    G = np.zeros(max(n_grid, 1))
-    return Q, ACT, vals, probs, L, Y, G
+# ---------------------------------------------------------------------------------------
+# Scalar pieces of the equations.
+@numba.njit(cache=True, inline="always")
+def sigmoid_width(sigma_max: float, x: float) -> float:
+    """sigma_max / (1 + 19 exp(x)): the sigma rules of SPEC.md A.3 (x = -g P_aa, g m, ...)."""
+    return sigma_max / (1.0 + SIGMOID_RATIO * math.exp(x))
 
 
 @numba.njit(cache=True, inline="always")
-def _dot_col(idx, val, W, j):
-    s = 0.0
-    for k in range(idx.shape[0]):
-        s += val[k] * W[idx[k], j]
-    return s
+def saturation_point(sigma_max: float) -> float:
+    """x above which sigmoid_width(sigma_max, x) is below the floor (exp not needed there)."""
+    return math.log((sigma_max / SIGMA_FLOOR - 1.0) / SIGMOID_RATIO) + 1e-6
 
 
 @numba.njit(cache=True, inline="always")
-def _dot_vec(idx, val, w):
-    s = 0.0
-    for k in range(idx.shape[0]):
-        s += val[k] * w[idx[k]]
-    return s
+def beta_from_meta(m: float) -> float:
+    """beta = max(0, m + 2): rectified affine map of the meta-parameter (Eq. 8)."""
+    return max(0.0, m + 2.0)
 
 
 # ---------------------------------------------------------------------------------------
 # KTD-Q (Geist, Pietquin & Fricout 2009), deterministic case; SPEC.md A.2 step 3.
 @numba.njit(cache=True)
-def _cholesky_scaled(P, scale, L):
-    """Lower Cholesky factor of scale * P into L; False if it is not positive definite."""
-    n = P.shape[0]
+def ktd_update(vec, kv, P, L, Y, n, a, r, gamma, kappa, var_obs):
+    """Sigma-point update of the action values vec[kv:] and their covariance vec[P:]."""
+    # Lower Cholesky factor of (n + kappa) P; on failure only the mean point is used.
+    scale = n + kappa
+    ok = True
     for j in range(n):
-        s = scale * P[j, j]
+        s = scale * vec[P + j * n + j]
         for k in range(j):
-            s -= L[j, k] * L[j, k]
+            s -= vec[L + j * n + k] ** 2
         if not s > 0.0:
-            return False
+            ok = False
+            break
         d = math.sqrt(s)
-        L[j, j] = d
+        vec[L + j * n + j] = d
         for i in range(j + 1, n):
-            t = scale * P[i, j]
+            t = scale * vec[P + i * n + j]
             for k in range(j):
-                t -= L[i, k] * L[j, k]
-            L[i, j] = t / d
-        for i in range(j):
-            L[i, j] = 0.0
-    return True
-
-
-@numba.njit(cache=True)
-def ktd_update(kv, P, a, r, gamma, kappa, var_obs, L, Y):
-    """Sigma-point update of the action values v and their covariance P."""
-    n = kv.shape[0]
-    ok = _cholesky_scaled(P, n + kappa, L)
+                t -= vec[L + i * n + k] * vec[L + j * n + k]
+            vec[L + i * n + j] = t / d
     w0 = kappa / (n + kappa)
     wj = 1.0 / (2.0 * n + kappa)  # the original's weight (not 1 / (2 (n + kappa)))
     npts = 2 * n + 1 if ok else 1
-    # y_j = X_j[a] - gamma * max(X_j), X_0 = v, X_j = v + L[:, j], X_{j+n} = v - L[:, j]
+    # y_j = X_j[a] - gamma max(X_j); X_0 = v, X_j = v + L[:, j], X_{j+n} = v - L[:, j].
     for j in range(npts):
-        if j == 0:
-            col, sign = 0, 0.0
-        elif j <= n:
-            col, sign = j - 1, 1.0
-        else:
-            col, sign = j - 1 - n, -1.0
+        col = (j - 1) % n
+        sign = 0.0 if j == 0 else (1.0 if j <= n else -1.0)
         xmax = -np.inf
         for i in range(n):
-            x = kv[i] + sign * L[i, col] if j > 0 else kv[i]
+            x = vec[kv + i] + sign * vec[L + i * n + col] if j > 0 else vec[kv + i]
             if x > xmax:
                 xmax = x
-        xa = kv[a] + sign * L[a, col] if j > 0 else kv[a]
-        Y[j] = xa - gamma * xmax
-    yhat = w0 * Y[0]
+        xa = vec[kv + a] + sign * vec[L + a * n + col] if j > 0 else vec[kv + a]
+        vec[Y + j] = xa - gamma * xmax
+    yhat = w0 * vec[Y]
     for j in range(1, npts):
-        yhat += wj * Y[j]
-    pyy = var_obs + w0 * (Y[0] - yhat) ** 2
+        yhat += wj * vec[Y + j]
+    pyy = var_obs + w0 * (vec[Y] - yhat) ** 2
     for j in range(1, npts):
-        pyy += wj * (Y[j] - yhat) ** 2
-    # P_vy: X_0 - v = 0, so only the 2n spread points contribute.
-    K = np.zeros(n)
-    if ok:
+        pyy += wj * (vec[Y + j] - yhat) ** 2
+    innov = r - yhat
+    if ok:  # P_vy: X_0 - v = 0, so only the 2n spread points contribute.
+        K = np.empty(n)
         for i in range(n):
             s = 0.0
             for c in range(n):
-                s += wj * L[i, c] * (Y[c + 1] - yhat) - wj * L[i, c] * (Y[c + 1 + n] - yhat)
+                li = vec[L + i * n + c]
+                s += wj * li * (vec[Y + c + 1] - yhat) - wj * li * (vec[Y + c + 1 + n] - yhat)
             K[i] = s / pyy
-    innov = r - yhat
-    for i in range(n):
-        kv[i] += K[i] * innov
-    for i in range(n):
-        for c in range(n):
-            P[i, c] -= K[i] * K[c] * pyy
+        for i in range(n):
+            vec[kv + i] += K[i] * innov
+        for i in range(n):
+            for c in range(n):
+                vec[P + i * n + c] -= K[i] * K[c] * pyy
 
 
 # ---------------------------------------------------------------------------------------
-# Learning: SPEC.md A.2 steps 2 to 6.
-@numba.njit(cache=True, inline="always")
-def agent_learn(p, opts, agent, work, a, theta, r, s_idx, s_val, n_idx, n_val):
-    """Update every learner with the outcome r of decision (a, theta) taken in state s."""
-    WQ, wC, WA, s2q, kv, P, sc = agent
-    L, Y = work[4], work[5]
-    # Reward running averages and meta-parameters (Eq. 7 of the seed paper).
-    if opts[O_NEED_M1] or opts[O_NEED_M2]:
-        sc[S_R_SHORT] += (r - sc[S_R_SHORT]) / p[P_TAU1]
-    if opts[O_NEED_M1]:
-        sc[S_R_LONG] += (sc[S_R_SHORT] - sc[S_R_LONG]) / p[P_TAU2]
-        sc[S_M1] += p[P_MU] * (sc[S_R_SHORT] - sc[S_R_LONG])
-    if opts[O_NEED_M2]:
-        sc[S_R_HAT] += (r - sc[S_R_HAT]) / p[P_TAU2]
-        sc[S_M2] += p[P_MU] * (sc[S_R_SHORT] - sc[S_R_HAT])
-    gamma = p[P_GAMMA]
-    if opts[O_KALMAN]:
-        ktd_update(kv, P, a, r, gamma, p[P_KAPPA], p[P_VAR_OBS], L, Y)
-    # Q-learning (Eq. 1-2) and the running variance of its error.
-    n_actions = WQ.shape[1]
-    qmax = -np.inf
-    for j in range(n_actions):
-        q = _dot_col(n_idx, n_val, WQ, j)
-        if q > qmax:
-            qmax = q
-    dq = r + gamma * qmax - _dot_col(s_idx, s_val, WQ, a)
-    aq = p[P_ALPHA_Q]
-    if opts[O_NEED_S2Q]:
-        s2q[a] = (1.0 - aq) * s2q[a] + aq * dq * dq
-    for k in range(s_idx.shape[0]):
-        WQ[s_idx[k], a] += aq * dq * s_val[k]
-    # Critic (Eq. 5).
-    delta = r + gamma * _dot_vec(n_idx, n_val, wC) - _dot_vec(s_idx, s_val, wC)
-    for k in range(s_idx.shape[0]):
-        wC[s_idx[k]] += p[P_ALPHA_C] * delta * s_val[k]
-    # Actor (Eq. 6): towards the executed parameter, scaled by delta (or CACLA's delta > 0).
-    err = theta - _dot_col(s_idx, s_val, WA, a)
-    if opts[O_CACLA]:
-        if delta > 0.0:
-            for k in range(s_idx.shape[0]):
-                WA[s_idx[k], a] += p[P_ALPHA_A] * err * s_val[k]
-    else:
-        for k in range(s_idx.shape[0]):
-            WA[s_idx[k], a] += p[P_ALPHA_A] * delta * err * s_val[k]
-    sc[S_DELTA] = delta
-    sc[S_DELTA_Q] = dq
+# Draws.
+@numba.njit(cache=True)
+def draw_grid(vec, off, center, sigma, u, pmin, step, n_grid):
+    """Index of the grid point drawn from weights exp(-(x_i - center)^2 / (2 sigma^2)).
 
-
-# ---------------------------------------------------------------------------------------
-# Deciding: SPEC.md A.2 step 7.
-@numba.njit(cache=True, inline="always")
-def agent_policy(p, opts, agent, work, s_idx, s_val):
-    """Outputs in state s, the KTD prediction, beta and the softmax weights (returns their sum).
-
-    The weights are left unnormalised: dividing underflowed terms would make subnormal
-    numbers, on which arithmetic is slow; draws compare against u * total instead.
+    The original's inverse-CDF draw: the first point whose cumulative (normalised) weight
+    reaches u. The weights are built outwards from the point nearest the centre with the
+    neighbour ratios of a Gaussian (two exponentials in all) and stop where they fall below
+    1e-20 of the peak; when every weight underflows to zero the draw is the last point, as
+    in the original. ``vec[off:off + n_grid]`` is scratch space.
     """
-    WQ, wC, WA, s2q, kv, P, sc = agent
-    Q, ACT, vals, probs = work[0], work[1], work[2], work[3]
-    n_actions = WQ.shape[1]
-    for j in range(n_actions):
-        Q[j] = _dot_col(s_idx, s_val, WQ, j)
-        ACT[j] = _dot_col(s_idx, s_val, WA, j)
-    sc[S_V] = _dot_vec(s_idx, s_val, wC)
-    if opts[O_KALMAN]:
-        grow = 1.0 + p[P_ETA]
-        for i in range(n_actions):
-            for j in range(n_actions):
-                P[i, j] *= grow
-    rule = opts[O_VALUES]
-    b = p[P_BONUS]
-    for j in range(n_actions):
-        if rule == V_KALMAN_BONUS:
-            vals[j] = kv[j] + b * P[j, j]
-        elif rule == V_Q_SIGMA2:
-            vals[j] = Q[j] + b * s2q[j]
-        elif rule == V_KALMAN_UNCERTAINTY:
-            vals[j] = P[j, j]
-        else:
-            vals[j] = Q[j]
-    if opts[O_BETA] == B_META1:
-        beta = max(0.0, sc[S_M1] + 2.0)
-    elif opts[O_BETA] == B_META2:
-        beta = max(0.0, sc[S_M2] + 2.0)
-    else:
-        beta = p[P_BETA]
-    sc[S_BETA] = beta
-    # Softmax (Eq. 3) as the original: exp(min(beta v, 700)), no shift.
-    total = 0.0
-    for j in range(n_actions):
-        x = math.exp(min(beta * vals[j], LOGIT_CAP))
-        probs[j] = x
-        total += x
-    if not (total > 0.0 and total < np.inf):
-        # Every term under- or overflowed (the original would give NaN): shift by the max.
-        vmax = -np.inf
-        for j in range(n_actions):
-            vmax = max(vmax, beta * vals[j])
-        total = 0.0
-        for j in range(n_actions):
-            x = math.exp(beta * vals[j] - vmax)
-            probs[j] = x
-            total += x
-    return total
-
-
-@numba.njit(cache=True, inline="always")
-def agent_sigma(p, opts, agent, a, sigma_max):
-    """Exploration width for the chosen action a (SPEC.md A.3), floored at 0.1."""
-    s2q, P, sc = agent[3], agent[5], agent[6]
-    rule = opts[O_SIGMA]
-    g = p[P_GAIN]
-    if rule == S_FIXED:
-        sigma = p[P_SIGMA]
-    elif rule == S_KALMAN:
-        sigma = sigma_max / (1.0 + SIGMOID_RATIO * math.exp(-g * P[a, a]))
-    elif rule == S_SIGMA2Q:
-        sigma = sigma_max / (1.0 + SIGMOID_RATIO * math.exp(-g * s2q[a]))
-    elif rule == S_SIGMA2Q_META1:
-        sigma = sigma_max / (1.0 + SIGMOID_RATIO * math.exp(-g * s2q[a])) + sigma_max / (
-            1.0 + SIGMOID_RATIO * math.exp(g * sc[S_M1]))
-    elif rule == S_META1:
-        sigma = sigma_max / (1.0 + SIGMOID_RATIO * math.exp(g * sc[S_M1]))
-    elif rule == S_META2:
-        sigma = sigma_max / (1.0 + SIGMOID_RATIO * math.exp(g * sc[S_M2]))
-    else:
-        sigma = p[P_SIGMA]
-    sigma = max(sigma, SIGMA_FLOOR)
-    sc[S_SIGMA] = sigma
-    return sigma
-
-
-@numba.njit(cache=True, inline="always")
-def draw_index(weights, total, u):
-    """First index whose cumulative weight reaches u * total (the last positive one if
-    rounding says none): the original's inverse-CDF draw."""
-    c = 0.0
-    n = weights.shape[0]
-    target = u * total
-    for j in range(n):
-        c += weights[j]
-        if c >= target:
-            return j
-    for j in range(n - 1, -1, -1):
-        if weights[j] > 0.0:
-            return j
-    return n - 1
-
-
-@numba.njit(cache=True, inline="always")
-def draw_grid(center, sigma, u, pmin, step, n_grid, wbuf):
-    """Grid point drawn from weights exp(-(x_i - center)^2 / (2 sigma^2)), normalised.
-
-    The weights are built outwards from the grid point nearest the centre with the
-    neighbour ratios of a Gaussian (three exponentials in all), and stop where they vanish
-    (below 1e-20 of the peak). As the original, when every weight underflows to zero the
-    draw is the last grid point.
-    """
-    j0 = int(round((center - pmin) / step))
+    j0 = int(math.floor((center - pmin) / step + 0.5))
     if j0 < 0:
         j0 = 0
     elif j0 > n_grid - 1:
@@ -355,37 +232,39 @@ def draw_grid(center, sigma, u, pmin, step, n_grid, wbuf):
     peak = -d0 * d0 * inv2s2
     if peak < -700.0 and math.exp(peak) == 0.0:
         return n_grid - 1
+    # Both neighbours negligible (the common case once sigma is at its floor): no exp needed.
+    if (step * step - 2.0 * abs(d0) * step) * inv2s2 > _LN_GRID_TINY:
+        return j0
+    right = math.exp(-(2.0 * d0 * step + step * step) * inv2s2)  # w[j0+1] / w[j0]
     q2 = math.exp(-2.0 * step * step * inv2s2)
-    wbuf[j0] = 1.0
+    vec[off + j0] = 1.0
     total = 1.0
     hi = j0
-    if j0 < n_grid - 1:
-        ratio = math.exp(-(2.0 * d0 * step + step * step) * inv2s2)
-        w = 1.0
-        for j in range(j0 + 1, n_grid):
-            w *= ratio
-            if w < _GRID_TINY:
-                break
-            wbuf[j] = w
-            total += w
-            hi = j
-            ratio *= q2
+    ratio = right
+    w = 1.0
+    for j in range(j0 + 1, n_grid):
+        w *= ratio
+        if w < GRID_TINY:
+            break
+        vec[off + j] = w
+        total += w
+        hi = j
+        ratio *= q2
     lo = j0
-    if j0 > 0:
-        ratio = math.exp((2.0 * d0 * step - step * step) * inv2s2)
-        w = 1.0
-        for j in range(j0 - 1, -1, -1):
-            w *= ratio
-            if w < _GRID_TINY:
-                break
-            wbuf[j] = w
-            total += w
-            lo = j
-            ratio *= q2
+    ratio = q2 / right if right > 0.0 else math.exp((2.0 * d0 * step - step * step) * inv2s2)
+    w = 1.0
+    for j in range(j0 - 1, -1, -1):
+        w *= ratio
+        if w < GRID_TINY:
+            break
+        vec[off + j] = w
+        total += w
+        lo = j
+        ratio *= q2
     target = u * total
     c = 0.0
     for j in range(lo, hi + 1):
-        c += wbuf[j]
+        c += vec[off + j]
         if c >= target:
             return j
     return hi
@@ -393,11 +272,11 @@ def draw_grid(center, sigma, u, pmin, step, n_grid, wbuf):
 
 @numba.njit(cache=True)
 def grid_logprob(center, sigma, x, pmin, step, n_grid):
-    """Log-probability of grid value x, computed directly (41 exponentials), floored 1e-100."""
+    """Log-probability of grid value x under the draw, computed directly, floored at 1e-100."""
     inv2s2 = 1.0 / (2.0 * sigma * sigma)
     total = 0.0
     wx = 0.0
-    jx = int(round((x - pmin) / step))
+    jx = int(math.floor((x - pmin) / step + 0.5))
     for j in range(n_grid):
         d = pmin + j * step - center
         w = math.exp(-d * d * inv2s2)
@@ -411,187 +290,366 @@ def grid_logprob(center, sigma, x, pmin, step, n_grid):
     return math.log(max(pr, PROB_FLOOR))
 
 
-@numba.njit(cache=True, inline="always")
-def draw_param(opts, rng, center, sigma, tv, n_grid, wbuf):
-    """The executed parameter: on the grid, or Gaussian clipped to the range (Eq. 4)."""
-    if opts[O_CONTINUOUS]:
-        x = center + sigma * normal(rng, AGENT_STREAM)
-        return min(max(x, tv[T_PMIN]), tv[T_PMAX])
-    j = draw_grid(center, sigma, uniform(rng, AGENT_STREAM), tv[T_PMIN], tv[T_STEP], n_grid,
-                  wbuf)
-    return tv[T_PMIN] + j * tv[T_STEP]
+# ---------------------------------------------------------------------------------------
+# The loop.
+@numba.njit(cache=True)
+def agent_run(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star,
+              W, vec, sc, hrng, tvl, key, n_steps, init, draw, task_reward,
+              rec_a, rec_theta, rec_r, trace, tr_i, rp):
+    """Run `n_steps` steps of one agent; returns (sum of engagement, sum of reward, key).
 
-
-@numba.njit(cache=True, inline="always")
-def agent_decide(p, opts, agent, work, rng, s_idx, s_val, tv, n_grid, sigma_max):
-    """Take the next decision (a, theta) in state s."""
-    total = agent_policy(p, opts, agent, work, s_idx, s_val)
-    a = draw_index(work[3], total, uniform(rng, AGENT_STREAM))
-    sigma = agent_sigma(p, opts, agent, a, sigma_max)
-    theta = draw_param(opts, rng, work[1][a], sigma, tv, n_grid, work[6])
-    return a, theta
+    * ``init``: first take the initial decision (step 7 alone), as at the start of a run.
+    * ``draw``: decisions are drawn from the agent's stream ``key``; otherwise they are the
+      recorded ``rec_a[t]`` (0-based), ``rec_theta[t]`` executed at step t.
+    * ``task_reward``: the task (schedule ``a_star``, ``mu_star``) gives the reward;
+      otherwise step t's reward is ``rec_r[t]``.
+    * ``trace`` (N_TRACE x R x T+1) is written at run ``tr_i`` when it has T+1 columns;
+      ``rp`` (T+1 x N_REPLAY), the full replay trace, when it has T+1 rows.
+    State lives in W, vec, sc (and the person's stream in hrng), so calls can be chained.
+    """
+    A = W.shape[0] // 2
+    n_grid = int(math.floor((tv[T_PMAX] - tv[T_PMIN]) / tv[T_STEP] + 0.5)) + 1
+    o_q, o_act, o_w, o_s2q, o_kv, o_P, o_L, o_Y, o_g, o_h, _size = vec_layout(A, n_grid)
+    # Parameters and options as scalars.
+    beta_fixed = p[P_BETA]
+    gamma = p[P_GAMMA]
+    alpha_q = p[P_ALPHA_Q]
+    alpha_c = p[P_ALPHA_C]
+    alpha_a = p[P_ALPHA_A]
+    sigma_fixed = p[P_SIGMA]
+    gain = p[P_GAIN]
+    bonus = p[P_BONUS]
+    eta = p[P_ETA]
+    kappa = p[P_KAPPA]
+    var_obs = p[P_VAR_OBS]
+    tau1 = p[P_TAU1]
+    tau2 = p[P_TAU2]
+    mu = p[P_MU]
+    values_rule = opts[O_VALUES]
+    beta_rule = opts[O_BETA]
+    sigma_rule = opts[O_SIGMA]
+    kalman = opts[O_KALMAN] != 0
+    cacla = opts[O_CACLA] != 0
+    continuous = opts[O_CONTINUOUS] != 0
+    headpose = opts[O_HEADPOSE] != 0
+    need_s2q = opts[O_NEED_S2Q] != 0
+    need_m1 = opts[O_NEED_M1] != 0
+    need_m2 = opts[O_NEED_M2] != 0
+    eta1 = tv[T_ETA1]
+    eta2 = tv[T_ETA2]
+    width = tv[T_WIDTH]
+    e_min = tv[T_EMIN]
+    e_max = tv[T_EMAX]
+    lam = tv[T_LAM]
+    pmin = tv[T_PMIN]
+    pmax = tv[T_PMAX]
+    step = tv[T_STEP]
+    sigma_max = SIGMA_MAX_FRACTION * (pmax - pmin)
+    x_sat = saturation_point(sigma_max)
+    record = trace.shape[2] == n_steps + 1
+    replaying = rp.shape[0] == n_steps + 1
+    # Learned scalars.
+    r_short = sc[C_R_SHORT]
+    r_long = sc[C_R_LONG]
+    r_hat = sc[C_R_HAT]
+    m1 = sc[C_M1]
+    m2 = sc[C_M2]
+    beta = sc[C_BETA]
+    sigma = sc[C_SIGMA]
+    delta = sc[C_DELTA]
+    dq = sc[C_DELTA_Q]
+    e = sc[C_E]
+    e_hat = sc[C_E_HAT]
+    a = int(sc[C_A])
+    theta = sc[C_THETA]
+    j_theta = int(sc[C_J])
+    mu_tab = sc[C_MU_TAB]
+    sum_e = 0.0
+    sum_r = 0.0
+    r = 0.0
+    v_now = sc[C_V]
+    for t in range(-1 if init else 0, n_steps):
+        if t >= 0:
+            # -- 1. the task answers decision (a, theta) -----------------------------------
+            if task_reward:
+                a_opt = a_star[t]
+                mu_opt = mu_star[t]
+                if continuous:
+                    h = reengagement(theta, mu_opt, width)
+                else:  # theta is grid point j_theta: H from a table rebuilt when mu* moves
+                    if mu_opt != mu_tab:
+                        for j in range(n_grid):
+                            vec[o_h + j] = reengagement(pmin + j * step, mu_opt, width)
+                        mu_tab = mu_opt
+                    h = vec[o_h + j_theta]
+                e_new = engagement_step(e, a == a_opt, h, eta1, eta2, e_min, e_max)
+                if headpose:
+                    e_hat, r = headpose_respond(hrng, tvl, a, theta, a_opt, mu_opt, e_hat)
+                else:
+                    r = reward(e_new, e, lam, e_min, e_max)
+                    e_hat = e_new
+                e = e_new
+            else:
+                r = rec_r[t + 1]
+            sum_e += e
+            sum_r += r
+            # -- 2. reward running averages and meta-parameters (Eq. 7) --------------------
+            if need_m1 or need_m2:
+                r_short += (r - r_short) / tau1
+            if need_m1:
+                r_long += (r_short - r_long) / tau2
+                m1 += mu * (r_short - r_long)
+            if need_m2:
+                r_hat += (r - r_hat) / tau2
+                m2 += mu * (r_short - r_hat)
+            # -- 3. KTD-Q ------------------------------------------------------------------
+            if kalman:
+                ktd_update(vec, o_kv, o_P, o_L, o_Y, A, a, r, gamma, kappa, var_obs)
+            # -- 4. Q-learning (Eq. 1-2) -----------------------------------------------------
+            qmax = -np.inf
+            for j in range(A):
+                q = 0.0
+                for k in range(n_idx.shape[0]):
+                    q += n_val[k] * W[j, n_idx[k]]
+                qmax = max(qmax, q)
+            q_sa = 0.0
+            v_s = 0.0
+            v_n = 0.0
+            act_a = 0.0
+            for k in range(s_idx.shape[0]):
+                q_sa += s_val[k] * W[a, s_idx[k]]
+                v_s += s_val[k] * W[2 * A, s_idx[k]]
+                act_a += s_val[k] * W[A + a, s_idx[k]]
+            for k in range(n_idx.shape[0]):
+                v_n += n_val[k] * W[2 * A, n_idx[k]]
+            dq = r + gamma * qmax - q_sa
+            if need_s2q:
+                vec[o_s2q + a] = (1.0 - alpha_q) * vec[o_s2q + a] + alpha_q * dq * dq
+            # -- 5. critic (Eq. 5) and 6. actor (Eq. 6), both from the critic's delta --------
+            delta = r + gamma * v_n - v_s
+            err = theta - act_a
+            step_a = alpha_a * delta * err
+            if cacla:
+                step_a = alpha_a * err if delta > 0.0 else 0.0
+            for k in range(s_idx.shape[0]):
+                f = s_idx[k]
+                W[a, f] += alpha_q * dq * s_val[k]
+                W[2 * A, f] += alpha_c * delta * s_val[k]
+                W[A + a, f] += step_a * s_val[k]
+        # -- 7. decide: outputs in the new state, KTD prediction, beta, softmax ---------------
+        for j in range(A):
+            q = 0.0
+            act = 0.0
+            for k in range(n_idx.shape[0]):
+                q += n_val[k] * W[j, n_idx[k]]
+                act += n_val[k] * W[A + j, n_idx[k]]
+            vec[o_q + j] = q
+            vec[o_act + j] = act
+        v_now = 0.0
+        for k in range(n_idx.shape[0]):
+            v_now += n_val[k] * W[2 * A, n_idx[k]]
+        if kalman:
+            grow = 1.0 + eta
+            for k in range(A * A):
+                vec[o_P + k] *= grow
+        if beta_rule == B_META1:
+            beta = beta_from_meta(m1)
+        elif beta_rule == B_META2:
+            beta = beta_from_meta(m2)
+        else:
+            beta = beta_fixed
+        total = 0.0
+        for j in range(A):
+            if values_rule == V_KALMAN_BONUS:
+                v = vec[o_kv + j] + bonus * vec[o_P + j * A + j]
+            elif values_rule == V_Q_SIGMA2:
+                v = vec[o_q + j] + bonus * vec[o_s2q + j]
+            elif values_rule == V_KALMAN_UNCERTAINTY:
+                v = vec[o_P + j * A + j]
+            else:
+                v = vec[o_q + j]
+            x = math.exp(min(beta * v, LOGIT_CAP))  # Eq. 3, as the original: no shift
+            vec[o_w + j] = x
+            total += x
+        if not (total > 0.0 and total < np.inf):
+            # Every term under- or overflowed (the original would give NaN): shift by the max.
+            vmax = -np.inf
+            for j in range(A):
+                if values_rule == V_KALMAN_BONUS:
+                    v = vec[o_kv + j] + bonus * vec[o_P + j * A + j]
+                elif values_rule == V_Q_SIGMA2:
+                    v = vec[o_q + j] + bonus * vec[o_s2q + j]
+                elif values_rule == V_KALMAN_UNCERTAINTY:
+                    v = vec[o_P + j * A + j]
+                else:
+                    v = vec[o_q + j]
+                vec[o_w + j] = beta * v
+                vmax = max(vmax, beta * v)
+            total = 0.0
+            for j in range(A):
+                x = math.exp(vec[o_w + j] - vmax)
+                vec[o_w + j] = x
+                total += x
+        # The action: drawn (first cumulative weight reaching u * total) or recorded.
+        if draw:
+            key += GOLDEN
+            target = to_unit(mix64(key)) * total
+            a = -1
+            c = 0.0
+            for j in range(A):
+                c += vec[o_w + j]
+                if c >= target:
+                    a = j
+                    break
+            if a < 0:  # rounding left the cumulative sum short of target: last positive
+                for j in range(A - 1, -1, -1):
+                    if vec[o_w + j] > 0.0:
+                        a = j
+                        break
+        elif t + 2 < rec_a.shape[0]:
+            a = rec_a[t + 2]
+        # Its exploration width (SPEC.md A.3), floored at 0.1.
+        if sigma_rule == S_FIXED:
+            sigma = sigma_fixed
+        elif sigma_rule == S_KALMAN:
+            sigma = sigmoid_width(sigma_max, -gain * vec[o_P + a * A + a])
+        elif sigma_rule == S_SIGMA2Q:
+            sigma = sigmoid_width(sigma_max, -gain * vec[o_s2q + a])
+        elif sigma_rule == S_SIGMA2Q_META1:
+            sigma = sigmoid_width(sigma_max, -gain * vec[o_s2q + a]) + sigmoid_width(
+                sigma_max, gain * m1)
+        else:
+            x = gain * (m1 if sigma_rule == S_META1 else m2)
+            sigma = SIGMA_FLOOR if x > x_sat else sigmoid_width(sigma_max, x)
+        sigma = max(sigma, SIGMA_FLOOR)
+        # The parameter (Eq. 4): drawn on the grid or Gaussian clipped to the range, or recorded.
+        center = vec[o_act + a]
+        if draw:
+            key += GOLDEN
+            u = to_unit(mix64(key))
+            if continuous:
+                key += GOLDEN
+                u2 = to_unit(mix64(key))
+                z = math.sqrt(-2.0 * math.log(u)) * math.cos(2.0 * math.pi * u2)
+                theta = min(max(center + sigma * z, pmin), pmax)
+            else:
+                j_theta = draw_grid(vec, o_g, center, sigma, u, pmin, step, n_grid)
+                theta = pmin + j_theta * step
+        elif t + 2 < rec_a.shape[0]:
+            theta = rec_theta[t + 2]
+            j_theta = int(math.floor((theta - pmin) / step + 0.5))
+        # -- records -------------------------------------------------------------------------
+        if record:
+            col = t + 1
+            trace[TR_E, tr_i, col] = e
+            trace[TR_EHAT, tr_i, col] = e_hat
+            trace[TR_R, tr_i, col] = r if t >= 0 else 0.0
+            trace[TR_A, tr_i, col] = a + 1
+            trace[TR_THETA, tr_i, col] = theta
+            trace[TR_BETA, tr_i, col] = beta
+            trace[TR_SIGMA, tr_i, col] = sigma
+        if replaying:
+            row = t + 1
+            for j in range(A):
+                rp[row, RP_Q + j] = vec[o_q + j]
+                rp[row, RP_ACT + j] = vec[o_act + j]
+                rp[row, RP_PA + j] = vec[o_w + j] / total
+                rp[row, RP_KV + j] = vec[o_kv + j]
+                rp[row, RP_KCOV + j] = vec[o_P + j * A + j]
+                rp[row, RP_S2Q + j] = vec[o_s2q + j]
+            rp[row, RP_V] = v_now
+            rp[row, RP_DELTA] = delta
+            rp[row, RP_R_SHORT] = r_short
+            rp[row, RP_R_MID] = r_long
+            rp[row, RP_META] = m1
+            rp[row, RP_BETA] = beta
+            rp[row, RP_R_HAT] = r_hat
+            rp[row, RP_META2] = m2
+            rp[row, RP_DELTA_Q] = dq
+            if t + 2 < rec_a.shape[0]:
+                rp[row, RP_SIGMA] = sigma
+                rp[row, RP_LL_A] = math.log(max(vec[o_w + a] / total, PROB_FLOOR))
+                if continuous:
+                    z = (theta - center) / sigma
+                    rp[row, RP_LL_P] = -0.5 * z * z - math.log(sigma * math.sqrt(2.0 * math.pi))
+                else:
+                    rp[row, RP_LL_P] = grid_logprob(center, sigma, theta, pmin, step, n_grid)
+            else:
+                rp[row, RP_SIGMA] = np.nan
+                rp[row, RP_LL_A] = np.nan
+                rp[row, RP_LL_P] = np.nan
+    # Keep the learned scalars for a later call.
+    sc[C_R_SHORT] = r_short
+    sc[C_R_LONG] = r_long
+    sc[C_R_HAT] = r_hat
+    sc[C_M1] = m1
+    sc[C_M2] = m2
+    sc[C_BETA] = beta
+    sc[C_SIGMA] = sigma
+    sc[C_V] = v_now
+    sc[C_DELTA] = delta
+    sc[C_DELTA_Q] = dq
+    sc[C_E] = e
+    sc[C_E_HAT] = e_hat
+    sc[C_A] = a
+    sc[C_THETA] = theta
+    sc[C_J] = j_theta
+    sc[C_MU_TAB] = mu_tab
+    return sum_e, sum_r, key
 
 
 # ---------------------------------------------------------------------------------------
-# The task side of one step.
-@numba.njit(cache=True, inline="always")
-def task_respond(opts, tv, yaws, rng, a, theta, a_star, mu_star, e, e_hat):
-    """New engagement, new estimate, and the reward the agent receives."""
-    h = reengagement(theta, mu_star, tv[T_WIDTH])
-    e_new = engagement_step(e, a == a_star, h, tv[T_ETA1], tv[T_ETA2], tv[T_EMIN], tv[T_EMAX])
-    if not opts[O_HEADPOSE]:
-        return e_new, e_new, reward(e_new, e, tv[T_LAM], tv[T_EMIN], tv[T_EMAX])
-    eh_new, r = headpose_respond(rng, tv, a, theta, a_star, mu_star, e_hat)
-    return e_new, eh_new, r
-
-
-# ---------------------------------------------------------------------------------------
-# The batched loop.
-TR_E, TR_EHAT, TR_R, TR_A, TR_THETA, TR_BETA, TR_SIGMA = range(7)
-N_TRACE = 7
-
-
+# Batched runs.
 @numba.njit(cache=True, parallel=True)
-def simulate_batch(params, run_ids, seed, opts, tv, yaws, a_star, mu_star, s_idx, s_val,
-                   n_actions, sigma2q_init, out_e, out_r, trace):
-    """R independent runs in lockstep of T steps; writes per-run means (and a trace if given).
+def simulate_batch(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s_val,
+                   n_features, n_actions, sigma2q_init, out_e, out_r, trace):
+    """R independent runs of T steps; writes per-run means (and a trace if given).
 
     ``trace`` has shape (N_TRACE, R, T + 1) to record, or (N_TRACE, 0, 0) not to.
     """
     R = params.shape[0]
     T = a_star.shape[0]
-    n_grid = int(round((tv[T_PMAX] - tv[T_PMIN]) / tv[T_STEP])) + 1
-    sigma_max = SIGMA_MAX_FRACTION * (tv[T_PMAX] - tv[T_PMIN])
-    n_features = 0
-    for k in range(s_idx.shape[0]):
-        n_features = max(n_features, s_idx[k] + 1)
-    record = trace.shape[1] == R and R > 0
+    n_grid = int(math.floor((tv[T_PMAX] - tv[T_PMIN]) / tv[T_STEP] + 0.5)) + 1
+    no_rec_i = np.zeros(1, dtype=np.int64)
+    no_rec_f = np.zeros(1)
+    no_rp = np.zeros((0, N_REPLAY))
     for i in numba.prange(R):
-        p = params[i]
-        rng = np.empty(2, dtype=np.uint64)
-        rng[0] = stream_key(seed, run_ids[i], np.uint64(0))
-        rng[1] = stream_key(seed, run_ids[i], np.uint64(1))
-        agent = new_agent(n_features, n_actions, sigma2q_init)
-        work = new_work(n_actions, n_grid)
-        sc = agent[6]
-        e = tv[T_E0]
-        e_hat = e
-        a, theta = agent_decide(p, opts, agent, work, rng, s_idx, s_val, tv, n_grid, sigma_max)
-        sum_e = e
-        sum_r = 0.0
-        if record:
-            trace[TR_E, i, 0] = e
-            trace[TR_EHAT, i, 0] = e_hat
-            trace[TR_R, i, 0] = 0.0
-            trace[TR_A, i, 0] = a + 1
-            trace[TR_THETA, i, 0] = theta
-            trace[TR_BETA, i, 0] = sc[S_BETA]
-            trace[TR_SIGMA, i, 0] = sc[S_SIGMA]
-        for t in range(T):
-            e, e_hat, r = task_respond(opts, tv, yaws, rng, a, theta, a_star[t], mu_star[t],
-                                       e, e_hat)
-            sum_e += e
-            sum_r += r
-            agent_learn(p, opts, agent, work, a, theta, r, s_idx, s_val, s_idx, s_val)
-            a, theta = agent_decide(p, opts, agent, work, rng, s_idx, s_val, tv, n_grid,
-                                    sigma_max)
-            if record:
-                trace[TR_E, i, t + 1] = e
-                trace[TR_EHAT, i, t + 1] = e_hat
-                trace[TR_R, i, t + 1] = r
-                trace[TR_A, i, t + 1] = a + 1
-                trace[TR_THETA, i, t + 1] = theta
-                trace[TR_BETA, i, t + 1] = sc[S_BETA]
-                trace[TR_SIGMA, i, t + 1] = sc[S_SIGMA]
-        out_e[i] = sum_e / (T + 1)
+        W, vec, sc = _new_state(n_features, n_actions, n_grid, sigma2q_init)
+        sc[C_E] = tv[T_E0]
+        sc[C_E_HAT] = tv[T_E0]
+        hrng = np.empty(2, dtype=np.uint64)
+        hrng[0] = stream_key(seed, run_ids[i], np.uint64(0))
+        hrng[1] = stream_key(seed, run_ids[i], np.uint64(1))
+        tvl = tv.copy()
+        key = hrng[0]
+        sum_e, sum_r, key = agent_run(params[i], opts, tvl, s_idx, s_val, s_idx, s_val,
+                                      a_star, mu_star, W, vec, sc, hrng, tvl, key, T, True,
+                                      True, True, no_rec_i, no_rec_f, no_rec_f, trace, i,
+                                      no_rp)
+        out_e[i] = (sum_e + tv[T_E0]) / (T + 1)
         out_r[i] = sum_r / (T + 1)
 
 
-# ---------------------------------------------------------------------------------------
-# Replay of a recorded interaction (model fitting): same learners, recorded decisions.
-RP_Q, RP_ACT = 0, 6
-RP_V, RP_DELTA = 12, 13
-RP_PA = 14
-RP_SIGMA, RP_R_SHORT, RP_R_MID, RP_META = 20, 21, 22, 23
-RP_KV, RP_KCOV = 24, 30
-RP_BETA, RP_R_HAT, RP_META2, RP_DELTA_Q = 36, 37, 38, 39
-RP_S2Q = 40
-RP_LL_A, RP_LL_P = 46, 47
-N_REPLAY = 48
-
-
 @numba.njit(cache=True)
-def replay(p, opts, rec_a, rec_theta, rec_r, s_idx, s_val, tv, n_actions, sigma2q_init, out):
-    """Drive the learners with recorded decisions and rewards; fill out[(T+1), N_REPLAY].
-
-    Row t holds the state after learning from step t and the policy for the decision of
-    row t + 1 (row 0: the initial policy). rec_a[t] (0-based) and rec_theta[t] are the
-    decision executed at step t (t >= 1), rec_r[t] its reward.
-    """
-    T1 = rec_a.shape[0]
-    n_grid = int(round((tv[T_PMAX] - tv[T_PMIN]) / tv[T_STEP])) + 1
-    sigma_max = SIGMA_MAX_FRACTION * (tv[T_PMAX] - tv[T_PMIN])
-    n_features = 0
-    for k in range(s_idx.shape[0]):
-        n_features = max(n_features, s_idx[k] + 1)
-    agent = new_agent(n_features, n_actions, sigma2q_init)
-    work = new_work(n_actions, n_grid)
-    WQ, wC, WA, s2q, kv, P, sc = agent
-    Q, ACT, probs = work[0], work[1], work[3]
-    for t in range(T1):
-        if t > 0:
-            agent_learn(p, opts, agent, work, rec_a[t], rec_theta[t], rec_r[t], s_idx, s_val,
-                        s_idx, s_val)
-        total = agent_policy(p, opts, agent, work, s_idx, s_val)
-        for j in range(n_actions):
-            probs[j] /= total
-        row = out[t]
-        for j in range(n_actions):
-            row[RP_Q + j] = Q[j]
-            row[RP_ACT + j] = ACT[j]
-            row[RP_PA + j] = probs[j]
-            row[RP_KV + j] = kv[j]
-            row[RP_KCOV + j] = P[j, j]
-            row[RP_S2Q + j] = s2q[j]
-        row[RP_V] = sc[S_V]
-        row[RP_DELTA] = sc[S_DELTA]
-        row[RP_R_SHORT] = sc[S_R_SHORT]
-        row[RP_R_MID] = sc[S_R_LONG]
-        row[RP_META] = sc[S_M1]
-        row[RP_BETA] = sc[S_BETA]
-        row[RP_R_HAT] = sc[S_R_HAT]
-        row[RP_META2] = sc[S_M2]
-        row[RP_DELTA_Q] = sc[S_DELTA_Q]
-        if t + 1 < T1:
-            a_next = rec_a[t + 1]
-            sigma = agent_sigma(p, opts, agent, a_next, sigma_max)
-            row[RP_SIGMA] = sigma
-            row[RP_LL_A] = math.log(max(probs[a_next], PROB_FLOOR))
-            x = rec_theta[t + 1]
-            if opts[O_CONTINUOUS]:
-                z = (x - ACT[a_next]) / sigma
-                row[RP_LL_P] = -0.5 * z * z - math.log(sigma * math.sqrt(2.0 * math.pi))
-            else:
-                row[RP_LL_P] = grid_logprob(ACT[a_next], sigma, x, tv[T_PMIN], tv[T_STEP],
-                                            n_grid)
-        else:
-            row[RP_SIGMA] = np.nan
-            row[RP_LL_A] = np.nan
-            row[RP_LL_P] = np.nan
-
-
-@numba.njit(cache=True)
-def drive_task(opts, tv, yaws, rec_a, rec_theta, a_star, mu_star, seed, run, e_out, r_out):
+def drive_task(opts, tv, rec_a, rec_theta, a_star, mu_star, seed, run, e_out, r_out):
     """The task's answer to a recorded sequence of decisions (rec_*[t] executed at step t)."""
-    rng = np.empty(2, dtype=np.uint64)
-    rng[0] = stream_key(seed, run, np.uint64(0))
-    rng[1] = stream_key(seed, run, np.uint64(1))
+    hrng = np.empty(2, dtype=np.uint64)
+    hrng[0] = stream_key(seed, run, np.uint64(0))
+    hrng[1] = stream_key(seed, run, np.uint64(1))
     e = tv[T_E0]
     e_hat = e
     e_out[0] = e
     r_out[0] = 0.0
     for t in range(1, rec_a.shape[0]):
-        e, e_hat, r = task_respond(opts, tv, yaws, rng, rec_a[t], rec_theta[t], a_star[t - 1],
-                                   mu_star[t - 1], e, e_hat)
+        theta = rec_theta[t]
+        h = reengagement(theta, mu_star[t - 1], tv[T_WIDTH])
+        e_new = engagement_step(e, rec_a[t] == a_star[t - 1], h, tv[T_ETA1], tv[T_ETA2],
+                                tv[T_EMIN], tv[T_EMAX])
+        if opts[O_HEADPOSE]:
+            e_hat, r = headpose_respond(hrng, tv, rec_a[t], theta, a_star[t - 1],
+                                        mu_star[t - 1], e_hat)
+        else:
+            r = reward(e_new, e, tv[T_LAM], tv[T_EMIN], tv[T_EMAX])
+        e = e_new
         e_out[t] = e
         r_out[t] = r

@@ -44,10 +44,16 @@ def stream_key(seed: np.uint64, run: np.uint64, stream: np.uint64) -> np.uint64:
 
 
 @numba.njit(cache=True, inline="always")
+def to_unit(z: np.uint64) -> float:
+    """A 64-bit word as a number uniform on the open interval (0, 1) (53 bits)."""
+    return (float(z >> _S11) + 0.5) * _INV53
+
+
+@numba.njit(cache=True, inline="always")
 def uniform(state: np.ndarray, k: int) -> float:
     """Next number of stream k, uniform on the open interval (0, 1)."""
     state[k] += GOLDEN
-    return (float(mix64(state[k]) >> _S11) + 0.5) * _INV53
+    return to_unit(mix64(state[k]))
 
 
 @numba.njit(cache=True, inline="always")
