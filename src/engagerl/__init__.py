@@ -16,11 +16,14 @@ __all__ = ["MODELS", "TaskConfig", "UsageError", "__version__", "get_model", "pr
 
 
 def _register_envs() -> None:
-    try:
+    """Register the Gymnasium environments when Gymnasium is already loaded (importing it
+    here would slow every ``engagerl`` command); ``import engagerl.envs`` always registers."""
+    import sys
+
+    if "gymnasium" in sys.modules:
         from engagerl.envs import register
-    except ImportError:  # gymnasium is an optional extra
-        return
-    register()
+
+        register()
 
 
 _register_envs()
