@@ -19,7 +19,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from engagerl import kernel
-from engagerl.engine import TCDS_FEATURES, AgentOptions, option_vector, sparse_features
+from engagerl.engine import (
+    SIGMA2Q_INIT,
+    TCDS_FEATURES,
+    AgentOptions,
+    option_vector,
+    sparse_features,
+)
 from engagerl.errors import UsageError
 from engagerl.models import check_params, get_model, param_matrix, preset_params, to_float
 from engagerl.rng import new_state
@@ -41,7 +47,7 @@ class OnlineAgent:
                  preset: str = "default", seed: int = 0, n_actions: int = 6,
                  n_features: int | None = None, sampling: str = "grid",
                  param_min: float = -100.0, param_max: float = 100.0, grid_step: float = 5.0,
-                 cacla: bool = False) -> None:
+                 cacla: bool = False, sigma2q_init: float = SIGMA2Q_INIT) -> None:
         self.model = get_model(model)
         full = preset_params(self.model.name, preset)
         for k, v in (params or {}).items():
@@ -59,6 +65,7 @@ class OnlineAgent:
         self._default_features = (TCDS_FEATURES if n_features is None
                                   else (1.0,) * self.n_features)
         self.seed = seed
+        self.sigma2q_init = float(sigma2q_init)
         self._opts = option_vector(self.model, self.task, AgentOptions(cacla=cacla))
         self._p = param_matrix(full, 1)[0]
         self._tv = self.task.vector()
@@ -73,7 +80,8 @@ class OnlineAgent:
     def reset(self) -> None:
         """Forget everything learned; the next call must be :meth:`act`."""
         self._W, self._vec, self._sc = kernel.new_state(self.n_features, self.task.n_actions,
-                                                        self.task.grid().size, 0.0)
+                                                        self.task.grid().size,
+                                                        self.sigma2q_init)
         streams = new_state(self.seed, 0)
         self._hrng = streams
         self._key = streams[0]

@@ -22,9 +22,10 @@ REPLAY_COLUMNS: tuple[str, ...] = (
     "beta", "r_hat", "meta2", "rpe_q", *(f"sigma2q{j}" for j in range(1, 7)),
     "ll_action", "ll_param",
 )
-# sigma^2_Q starts at 0: the logged runs of the original show 0.4 * delta^2 at each action's
-# first use (experiment41.csv rows 1-3), and the stored results of models 3 and 4 need it.
-SIGMA2Q_INIT = 0.0
+# sigma^2_Q starts at 1, as in the published code (BBrobot.m) and SPEC.md A.2. The older
+# code that logged experiment41.csv started it at 0 (its sigma2q column is 0.4 delta^2 at
+# each action's first use); AgentOptions(sigma2q_init=0.0) gives that variant.
+SIGMA2Q_INIT = 1.0
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,28 @@
+"""Shared fixtures: the logged runs of the TCDS 2018 code (tests/data/tcds2018, BSD-2, see
+its LICENSE)."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+DATA = Path(__file__).parent / "data" / "tcds2018"
+
+
+def load_log(name: str) -> dict[str, np.ndarray]:
+    with (DATA / f"{name}.csv").open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    return {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+
+
+@pytest.fixture(scope="session")
+def exp41() -> dict[str, np.ndarray]:
+    return load_log("experiment41")
+
+
+@pytest.fixture(scope="session")
+def data_dir() -> Path:
+    return DATA

@@ -1,0 +1,61 @@
+"""The online agent and the Gymnasium environment."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import engagerl.envs  # noqa: F401  (registers engagerl/TCDS-v0)
+from engagerl.agent import OnlineAgent
+from engagerl.engine import simulate
+from engagerl.errors import UsageError
+from engagerl.models import preset_params
+from engagerl.task import TaskConfig
+
+
+def _episode(env, agent, seed):
+    obs, info = env.reset(seed=seed)
+    d = agent.act(obs)
+    es = [info["engagement"]]
+    while True:
+        obs, r, term, trunc, info = env.step((d.action - 1, np.array([d.param], np.float32)))
+        es.append(info["engagement"])
+        if term or trunc:
+            return np.array(es)
+        d = agent.learn(r, obs)
+
+
+def test_env_passes_checker():
+    check_env(gym.make("engagerl/TCDS-v0").unwrapped, skip_render_check=True)
+
+
+def test_online_agent_in_env_equals_batched_run():
+    task = TaskConfig(blocks=2, block_length=500)
+    env = gym.make("engagerl/TCDS-v0", task=task)
+    es = _episode(env, OnlineAgent("meta", preset="tcds-best", seed=5), seed=0)
+    batch = simulate("meta", preset_params("meta", "tcds-best"), runs=1, seed=5, task=task,
+                     trace=True)
+    assert batch.trace is not None
+    np.testing.assert_allclose(es, batch.trace["engagement"][0], rtol=0, atol=1e-12)
+    # same seed, same rollout
+    es2 = _episode(env, OnlineAgent("meta", preset="tcds-best", seed=5), seed=0)
+    np.testing.assert_array_equal(es, es2)
+
+
+def test_online_agent_api():
+    agent = OnlineAgent("hybrid", {"bonus": 4}, n_features=3)
+    with pytest.raises(UsageError, match="act"):
+        agent.learn(0.1)
+    d = agent.act([1.0, 0.0, 0.5])
+    assert 1 <= d.action <= 6 and -100 <= d.param <= 100
+    d = agent.learn(0.2, [0.0, 1.0, 0.0])
+    assert agent.probabilities.sum() == pytest.approx(1.0)
+    assert 0.1 <= agent.sigma <= 40
+    with pytest.raises(UsageError, match="features"):
+        agent.learn(0.1, [1.0])
+    with pytest.raises(UsageError, match="unknown parameter"):
+        OnlineAgent("meta", {"alpha": 1})
+    with pytest.raises(UsageError, match="not a number"):
+        agent.learn("x")  # type: ignore[arg-type]
