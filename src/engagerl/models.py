@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib import resources
 
@@ -202,7 +203,7 @@ def check_params(params: dict[str, float]) -> None:
         raise UsageError(f"var_obs={params['var_obs']} must be >= 0")
 
 
-def param_matrix(params: dict[str, object], runs: int) -> np.ndarray:
+def param_matrix(params: Mapping[str, object], runs: int) -> np.ndarray:
     """Per-run parameter matrix (runs x N_PARAMS); each value a scalar or a length-`runs` array."""
     mat = np.empty((runs, N_PARAMS), dtype=np.float64)
     for name, i in PARAM_INDEX.items():

@@ -70,7 +70,7 @@ class TCDSEnv(gym.Env[np.ndarray, tuple[int, np.ndarray]]):
                              "'engagement'")
         self.task = base
         self.snap_to_grid = snap_to_grid
-        self.action_space = spaces.Tuple((
+        self.action_space: spaces.Tuple = spaces.Tuple((
             spaces.Discrete(base.n_actions),
             spaces.Box(base.param_min, base.param_max, shape=(1,), dtype=np.float32),
         ))
