@@ -147,6 +147,19 @@ def saturation_point(sigma_max: float) -> float:
 
 
 @numba.njit(cache=True, inline="always")
+def softmax_value(rule: int, q: float, v: float, p_aa: float, s2q: float, bonus: float
+                  ) -> float:
+    """What the softmax is taken over, per model (SPEC.md A.3 'values for softmax')."""
+    if rule == V_KALMAN_BONUS:
+        return v + bonus * p_aa
+    if rule == V_Q_SIGMA2:
+        return q + bonus * s2q
+    if rule == V_KALMAN_UNCERTAINTY:
+        return p_aa
+    return q
+
+
+@numba.njit(cache=True, inline="always")
 def beta_from_meta(m: float) -> float:
     """beta = max(0, m + 2): rectified affine map of the meta-parameter (Eq. 8)."""
     return max(0.0, m + 2.0)
@@ -460,14 +473,8 @@ def agent_run(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star,
             beta = beta_fixed
         total = 0.0
         for j in range(A):
-            if values_rule == V_KALMAN_BONUS:
-                v = vec[o_kv + j] + bonus * vec[o_P + j * A + j]
-            elif values_rule == V_Q_SIGMA2:
-                v = vec[o_q + j] + bonus * vec[o_s2q + j]
-            elif values_rule == V_KALMAN_UNCERTAINTY:
-                v = vec[o_P + j * A + j]
-            else:
-                v = vec[o_q + j]
+            v = softmax_value(values_rule, vec[o_q + j], vec[o_kv + j], vec[o_P + j * A + j],
+                              vec[o_s2q + j], bonus)
             x = math.exp(min(beta * v, LOGIT_CAP))  # Eq. 3, as the original: no shift
             vec[o_w + j] = x
             total += x
@@ -475,14 +482,8 @@ def agent_run(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star,
             # Every term under- or overflowed (the original would give NaN): shift by the max.
             vmax = -np.inf
             for j in range(A):
-                if values_rule == V_KALMAN_BONUS:
-                    v = vec[o_kv + j] + bonus * vec[o_P + j * A + j]
-                elif values_rule == V_Q_SIGMA2:
-                    v = vec[o_q + j] + bonus * vec[o_s2q + j]
-                elif values_rule == V_KALMAN_UNCERTAINTY:
-                    v = vec[o_P + j * A + j]
-                else:
-                    v = vec[o_q + j]
+                v = softmax_value(values_rule, vec[o_q + j], vec[o_kv + j],
+                                  vec[o_P + j * A + j], vec[o_s2q + j], bonus)
                 vec[o_w + j] = beta * v
                 vmax = max(vmax, beta * v)
             total = 0.0
