@@ -253,6 +253,7 @@ def test_cli_sweep_and_analyze(tmp_path, capsys, small, small_dir):
     top = load_spec(export)
     assert top.runs == 5 and top.seed == 12 and top.n_settings == 3
     assert top.params["gain"] == 80.0 and top.task.steps == 60
+    assert top.agent_options() == spec_of(SMALL).agent_options()
     plan = Plan(top)
     np.testing.assert_array_equal(plan.values(0, 3),
                                   table[["gamma", "alpha_a", "tau1", "mu"]].to_numpy())

@@ -33,6 +33,9 @@ def test_identity_ignores_description_and_chunking_but_not_values():
     assert a.identity() == b.identity()
     assert a.identity() != c.identity()
     assert a.identity() != with_overrides(a, samples=5).identity()
+    d = spec_of(SMALL.replace("runs = 3", "runs = 3\nsigma2q_init = 0.0"))
+    assert d.agent_options().sigma2q_init == 0.0 and a.identity() != d.identity()
+    assert a.resolved()["agent"]["sigma2q_init"] == a.agent_options().sigma2q_init
 
 
 def test_list_and_single_setting():
@@ -80,6 +83,7 @@ def test_list_and_single_setting():
     ('[sweep]\nmodel = "meta"\nbase = "best"\n', "unknown preset 'best'"),
     ('[sweep]\nmodel = "meta"\nname = "a/b"\n', "must be a plain, non-empty file name"),
     ('[sweep]\nmodel = "meta"\nstore_runs = 1\n', "expected true or false"),
+    ('[sweep]\nmodel = "meta"\nsigma2q_init = -1\n', "-1.0 must be >= 0 (a variance)"),
     ("[sweep\n", "not valid TOML"),
 ])
 def test_bad_sweep_files_name_the_problem(text, needle):

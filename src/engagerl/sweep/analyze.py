@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from engagerl.engine import SIGMA2Q_INIT
 from engagerl.errors import UsageError
 from engagerl.io import atomic_path
 from engagerl.models import PARAM_NAMES, stored_results
@@ -127,7 +128,8 @@ def is_tcds_task(manifest: dict[str, Any]) -> bool:
 
 def stored_comparison(table: Any, manifest: dict[str, Any], level: float) -> str | None:
     """One line comparing the best setting with the model's row of bestModels100.csv."""
-    if table.empty or not is_tcds_task(manifest) or manifest["sweep"].get("cacla"):
+    agent = manifest["sweep"].get("agent", {})
+    if table.empty or not is_tcds_task(manifest) or agent.get("cacla"):
         return None
     model = manifest["sweep"]["model"]
     ref = stored_results()[model]
@@ -321,6 +323,7 @@ def export_top(table: Any, manifest: dict[str, Any], path: str | Path, *, runs: 
     if runs < 1:
         raise UsageError(f"--export-runs={runs} must be >= 1")
     sweep = manifest["sweep"]
+    agent = sweep.get("agent", {})
     names = list(sweep["swept"])
     chosen = ", ".join(str(int(s)) for s in table["setting"])
     lines = [f"# Re-evaluation of the {len(table)} best settings of sweep "
@@ -330,7 +333,8 @@ def export_top(table: Any, manifest: dict[str, Any], path: str | Path, *, runs: 
              f"model = {_toml_value(sweep['model'])}",
              f"seed = {seed}",
              f"runs = {runs}",
-             f"cacla = {_toml_value(bool(sweep.get('cacla', False)))}",
+             f"cacla = {_toml_value(bool(agent.get('cacla', False)))}",
+             f"sigma2q_init = {float(agent.get('sigma2q_init', SIGMA2Q_INIT))!r}",
              ""]
     overrides = _task_overrides(sweep["task"])
     if overrides:

@@ -141,27 +141,33 @@ class LocalExecutor:
         window = 2 * self.workers
         inflight: dict[Future[UnitResult], WorkUnit] = {}
         retry: list[WorkUnit] = []
-        self._pool = self._new_pool()
+        pool = self._pool = self._new_pool()
         try:
             while True:
+                broken = False
                 while len(inflight) < window:
                     u = retry.pop() if retry else next(todo, None)
                     if u is None:
                         break
-                    inflight[self._pool.submit(run_unit, u, 1)] = u
-                if not inflight:
-                    return
-                done, _ = wait(inflight, return_when=FIRST_COMPLETED)
-                broken = False
-                for f in done:
-                    u = inflight.pop(f)
                     try:
-                        res = f.result()
-                    except BrokenProcessPool:
-                        broken = True
+                        inflight[pool.submit(run_unit, u, 1)] = u
+                    except BrokenProcessPool:  # a worker died since the last wait
                         retry.append(u)
-                        continue
-                    yield u, res
+                        broken = True
+                        break
+                if not broken:
+                    if not inflight:
+                        return
+                    done, _ = wait(inflight, return_when=FIRST_COMPLETED)
+                    for f in done:
+                        u = inflight.pop(f)
+                        try:
+                            res = f.result()
+                        except BrokenProcessPool:
+                            broken = True
+                            retry.append(u)
+                            continue
+                        yield u, res
                 if broken:
                     # Every unit still in flight is lost with the pool: run them again.
                     retry.extend(inflight.values())
@@ -170,8 +176,8 @@ class LocalExecutor:
                     if self.restarts > self.max_restarts:
                         raise RuntimeError(f"local worker processes died {self.restarts} times; "
                                            "giving up (finished chunks are kept)")
-                    self._pool.shutdown(wait=False, cancel_futures=True)
-                    self._pool = self._new_pool()
+                    pool.shutdown(wait=False, cancel_futures=True)
+                    pool = self._pool = self._new_pool()
         finally:
             self.close()
 

@@ -83,7 +83,7 @@ class Plan:
         self._high = np.array([r.high for r in spec.random], dtype=np.float64)
         self._log = np.array([r.log for r in spec.random], dtype=bool)
         self._fixed = {k: float(v) for k, v in spec.params.items() if k not in self.names}
-        self._agent = AgentOptions(cacla=spec.cacla)
+        self._agent = spec.agent_options()
 
     # -- values -------------------------------------------------------------------------
     def values(self, start: int, stop: int) -> np.ndarray:

@@ -2,7 +2,8 @@
 
 A sweep file has up to six tables (every key is described in docs/sweeps.md)::
 
-    [sweep]   model, seed, runs, name, description, base, chunk_size, store_runs, cacla
+    [sweep]   model, seed, runs, name, description, base, chunk_size, store_runs, cacla,
+              sigma2q_init
     [task]    task settings (any name of engagerl.task.task_setting_names())
     [params]  parameters held fixed (override the `base` preset)
     [grid]    parameters on a grid: a list of values or {start, stop, num, log}
@@ -27,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from engagerl.engine import SIGMA2Q_INIT, AgentOptions
 from engagerl.errors import UsageError
 from engagerl.models import MODELS, PARAM_NAMES, PRESETS, check_params, get_model, preset_params
 from engagerl.task import TaskConfig, task_setting_names
@@ -38,7 +40,7 @@ else:  # pragma: no cover - exercised only on Python 3.10
 
 SECTIONS = ("sweep", "task", "params", "grid", "list", "random")
 SWEEP_KEYS = ("model", "seed", "runs", "name", "description", "base", "chunk_size",
-              "store_runs", "cacla")
+              "store_runs", "cacla", "sigma2q_init")
 GRID_TABLE_KEYS = ("start", "stop", "num", "log")
 RANGE_TABLE_KEYS = ("low", "high", "log")
 MAX_GRID_POINTS = 10_000_000
@@ -89,6 +91,8 @@ class SweepSpec:
     store_runs: bool = False
     """also store every run's engagement and reward (list columns)"""
     cacla: bool = False
+    sigma2q_init: float = SIGMA2Q_INIT
+    """initial running variance of the TD errors (engine.AgentOptions.sigma2q_init)"""
     source: str | None = field(default=None, compare=False)
 
     # -- derived --------------------------------------------------------------------------
@@ -131,6 +135,13 @@ class SweepSpec:
         out.update({r.name: r.log for r in self.random})
         return out
 
+    def agent_options(self) -> AgentOptions:
+        return AgentOptions(cacla=self.cacla, sigma2q_init=self.sigma2q_init)
+
+    def agent_options_dict(self) -> dict[str, Any]:
+        """Every field of the engine's AgentOptions (defaults included: they can change)."""
+        return _jsonable(asdict(self.agent_options()))
+
     def resolved(self) -> dict[str, Any]:
         """Everything that determines the results, as plain JSON data."""
         task = asdict(self.task)
@@ -142,7 +153,7 @@ class SweepSpec:
             "seed": self.seed,
             "runs": self.runs,
             "steps": self.steps,
-            "cacla": self.cacla,
+            "agent": self.agent_options_dict(),
             "store_runs": self.store_runs,
             "params": {k: float(self.params[k]) for k in PARAM_NAMES
                        if k not in self.swept_names},
@@ -398,6 +409,9 @@ def parse_spec(data: Mapping[str, Any], *, source: str = "<sweep>", default_name
                   if "chunk_size" in sweep else None)
     store_runs = ctx.boolean("[sweep] store_runs", sweep.get("store_runs", runs > 1))
     cacla = ctx.boolean("[sweep] cacla", sweep.get("cacla", False))
+    sigma2q_init = ctx.number("[sweep] sigma2q_init", sweep.get("sigma2q_init", SIGMA2Q_INIT))
+    if sigma2q_init < 0:
+        raise ctx.fail("[sweep] sigma2q_init", f"{sigma2q_init} must be >= 0 (a variance)")
 
     task = _task(ctx, ctx.table("[task]", data.get("task", {})))
 
@@ -457,7 +471,8 @@ def parse_spec(data: Mapping[str, Any], *, source: str = "<sweep>", default_name
     return SweepSpec(model=model_name, seed=seed, runs=runs, params=params, task=task,
                      grid=tuple(grid), listed=tuple(listed), random=tuple(ranges),
                      samples=samples, name=name, description=description, base=base,
-                     chunk_size=chunk_size, store_runs=store_runs, cacla=cacla, source=source)
+                     chunk_size=chunk_size, store_runs=store_runs, cacla=cacla,
+                     sigma2q_init=sigma2q_init, source=source)
 
 
 def with_overrides(spec: SweepSpec, *, samples: int | None = None, runs: int | None = None,
