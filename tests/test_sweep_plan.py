@@ -84,7 +84,8 @@ def test_default_chunk_size_targets_ten_million_steps():
     spec = spec_of('[sweep]\nmodel = "meta"\n[random]\nsamples = 1000000\nmu = [0, 1]\n')
     assert Plan(spec).default_chunk_size() == 2000
     assert Plan(with_overrides(spec, runs=100)).default_chunk_size() == 20
-    assert PLAN.default_chunk_size() == PLAN.n_settings
+    assert PLAN.default_chunk_size() == 2  # 24 settings: at least 16 chunks where possible
+    assert Plan(with_overrides(spec, samples=20, runs=100)).default_chunk_size() == 2
 
 
 @st.composite

@@ -25,6 +25,7 @@ from engagerl.task import TaskConfig
 RANDOM_BLOCK = 1 << 16
 SAMPLER_KEY = 0x5EED  # spawn-key tag of the parameter sampler (the engine's streams are separate)
 TARGET_CHUNK_STEPS = 10_000_000  # agent-steps per chunk by default: a few seconds on one core
+MIN_CHUNKS = 16  # small sweeps are still split, so that several workers share them
 
 
 @dataclass(frozen=True)
@@ -131,8 +132,15 @@ class Plan:
 
     # -- chunks -------------------------------------------------------------------------
     def default_chunk_size(self) -> int:
+        """About 10^7 agent-steps per chunk, and at least MIN_CHUNKS chunks when possible.
+
+        It depends on the sweep alone (not on the workers), so that re-running the same
+        command on another machine finds the same chunk files.
+        """
         per_setting = self.spec.runs * self.spec.steps
-        return int(max(1, min(self.n_settings, TARGET_CHUNK_STEPS // max(per_setting, 1))))
+        by_steps = TARGET_CHUNK_STEPS // max(per_setting, 1)
+        spread = -(-self.n_settings // MIN_CHUNKS)
+        return int(max(1, min(by_steps, spread)))
 
     def chunks(self, chunk_size: int) -> list[tuple[int, int]]:
         """The nominal chunks: [k * size, (k + 1) * size) clipped to the settings."""
