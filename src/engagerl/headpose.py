@@ -1,19 +1,44 @@
 """Engagement estimated from head pose (seed paper, Section III.B; SPEC.md B).
 
-Observation model: on each trial the person's head yaw is sampled ``n_obs`` times around the
-yaw of the cube the robot points at, with a spread ``k * |theta - mu*|`` (degrees), and the
-tracker adds Gaussian measurement noise ``sigma_n``. When the robot points at a cube that is
-not the expected one, the spread is ``k * wrong_spread``.
+The paper gives the outline; every choice it leaves open is a named task setting
+(:class:`engagerl.task.TaskConfig`, fields ``sigma_n``, ``hp_*``, ``cube_yaws``) and
+``docs/reproduction.md`` states the values used and why.
 
-Estimator: the mean standard deviation (MSD) of the yaw relative to the pointed cube is read
-as the root-mean-square deviation; ``MSD / k`` is the parameter error it implies, which gives
-an implied re-engagement ``H_hat`` and the estimate ``e_hat`` follows the same engagement
-dynamics driven by ``H_hat``. Optionally the known measurement variance is subtracted first.
+Observation model (the simulated person and the head-pose tracker), one trial:
+
+* the person's head yaw is drawn ``hp_n_obs`` times from a normal distribution centred on the
+  yaw of the cube the robot points at, with standard deviation ``s = hp_k * |theta - mu*|``
+  degrees ("proportional to the absolute difference between the action parameter executed by
+  the robot and its optimal value"); when the robot points at a cube that is not the expected
+  one the person is disengaged and ``s = hp_k * hp_wrong_spread``;
+* the tracker adds Gaussian measurement noise of standard deviation ``sigma_n`` degrees.
+
+Estimator (what the robot computes from the observations ``y_1..y_n``, relative to the pointed
+cube's yaw):
+
+* MSD, the "mean standard deviation" of the yaw: the root-mean-square deviation from the pointed
+  cube (``hp_msd_reference='cube'``) or the sample standard deviation about the observations' own
+  mean (``'mean'``);
+* optionally (``hp_noise_correction``) the known measurement variance is subtracted:
+  ``MSD^2 <- max(0, MSD^2 - sigma_n^2)``;
+* ``d = MSD / hp_k`` is the parameter error that this spread implies, and
+  ``H_hat = 2 (exp(-d^2 / (2 hp_width^2)) - 0.5)`` the re-engagement it implies (the person's H of
+  Section III.A with the estimator's width);
+* the estimate follows the person's own engagement dynamics driven by ``H_hat``
+  (``hp_map='dynamics'``: ``e_hat += eta1 H_hat (e_max - e_hat)`` for ``H_hat >= 0``,
+  ``e_hat -= eta2 H_hat (e_min - e_hat)`` otherwise), or is read off instantly
+  (``hp_map='instant'``: ``e_hat = e_min + (e_max - e_min) (H_hat + 1) / 2``);
+* the reward is the task's reward computed from ``e_hat`` in place of ``e``:
+  ``r = (1 - lam) (e_hat - c) / h + lam * 2 (e_hat - e_hat_prev)``.
+
+:func:`headpose_respond` is the jitted trial the kernel calls; :class:`EngagementEstimator` is the
+same estimator for real yaw samples (degrees), for a robot with a head-pose tracker.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numba
@@ -22,12 +47,16 @@ import numpy as np
 from engagerl.errors import UsageError
 from engagerl.rng import HUMAN_STREAM, normal
 from engagerl.task import (
+    HP_MAPS,
+    HP_MSD_REFERENCES,
     T_EMAX,
     T_EMIN,
     T_ETA1,
     T_ETA2,
     T_HP_CORR,
     T_HP_K,
+    T_HP_MAP,
+    T_HP_MSD_REF,
     T_HP_NOBS,
     T_HP_WIDTH,
     T_HP_WRONG,
@@ -37,14 +66,33 @@ from engagerl.task import (
     reward,
 )
 
+MSD_REFERENCES = HP_MSD_REFERENCES
+"""What the yaw deviation is measured from: the pointed cube, or the observations' mean."""
+ESTIMATE_MAPS = HP_MAPS
+"""How H_hat becomes e_hat: the person's engagement dynamics, or an instantaneous reading."""
 
+
+# ---------------------------------------------------------------------------------------
+# Jitted pieces (used inside the kernel, one trial at a time).
 @numba.njit(cache=True, inline="always")
-def sample_msd2(rng: np.ndarray, spread: float, sigma_n: float, n_obs: int) -> float:
-    """Mean squared yaw deviation from the pointed cube over n_obs noisy samples."""
+def sample_msd2(rng: np.ndarray, spread: float, sigma_n: float, n_obs: int,
+                about_mean: bool = False) -> float:
+    """Squared MSD of ``n_obs`` noisy yaw samples, relative to the pointed cube's yaw.
+
+    Each sample is ``spread * z + sigma_n * z'`` degrees from the cube (the cube's yaw cancels).
+    ``about_mean``: the sample variance about the samples' mean (n - 1 in the denominator)
+    instead of the mean squared deviation from the cube.
+    """
     s = 0.0
+    s1 = 0.0
     for _ in range(n_obs):
         y = spread * normal(rng, HUMAN_STREAM) + sigma_n * normal(rng, HUMAN_STREAM)
         s += y * y
+        s1 += y
+    if about_mean:
+        if n_obs < 2:
+            return 0.0
+        return (s - s1 * s1 / n_obs) / (n_obs - 1)
     return s / n_obs
 
 
@@ -58,61 +106,158 @@ def implied_h(msd2: float, k: float, width: float, sigma_n: float, correct: bool
 
 
 @numba.njit(cache=True, inline="always")
+def estimate_step(e_hat: float, h_hat: float, instant: bool, eta1: float, eta2: float,
+                  e_min: float, e_max: float) -> float:
+    """The new estimate: the engagement dynamics driven by H_hat, or its instant reading."""
+    if instant:
+        return e_min + (e_max - e_min) * 0.5 * (h_hat + 1.0)
+    return engagement_step(e_hat, True, h_hat, eta1, eta2, e_min, e_max)
+
+
+@numba.njit(cache=True, inline="always")
 def headpose_respond(rng, tv, a, theta, a_star, mu_star, e_hat):
     """One trial of the head-pose channel: new estimate e_hat and the reward computed from it.
 
-    ``tv`` is the task vector (:meth:`engagerl.task.TaskConfig.vector`).
+    ``tv`` is the task vector (:meth:`engagerl.task.TaskConfig.vector`); ``a`` and ``a_star``
+    are 0-based actions. Draws only from the person's stream.
     """
     k = tv[T_HP_K]
     spread = k * abs(theta - mu_star) if a == a_star else k * tv[T_HP_WRONG]
-    msd2 = sample_msd2(rng, spread, tv[T_SIGMA_N], int(tv[T_HP_NOBS]))
-    hh = implied_h(msd2, k, tv[T_HP_WIDTH], tv[T_SIGMA_N], tv[T_HP_CORR] != 0.0)
-    eh_new = engagement_step(e_hat, True, hh, tv[T_ETA1], tv[T_ETA2], tv[T_EMIN], tv[T_EMAX])
+    sigma_n = tv[T_SIGMA_N]
+    msd2 = sample_msd2(rng, spread, sigma_n, int(tv[T_HP_NOBS]), tv[T_HP_MSD_REF] != 0.0)
+    hh = implied_h(msd2, k, tv[T_HP_WIDTH], sigma_n, tv[T_HP_CORR] != 0.0)
+    eh_new = estimate_step(e_hat, hh, tv[T_HP_MAP] != 0.0, tv[T_ETA1], tv[T_ETA2], tv[T_EMIN],
+                           tv[T_EMAX])
     return eh_new, reward(eh_new, e_hat, tv[T_LAM], tv[T_EMIN], tv[T_EMAX])
 
 
+# ---------------------------------------------------------------------------------------
+# The estimator for real yaw samples.
 @dataclass
 class EngagementEstimator:
-    """Online engagement estimate from real head-yaw samples (for a robot's tracker).
+    """Online engagement estimate from real head-yaw samples, for a robot's head-pose tracker.
 
-    >>> est = EngagementEstimator()
+    >>> est = EngagementEstimator(k=1.0, width=10 ** 0.5, sigma_n=1.0)
     >>> e_hat = est.update([1.0, -0.5, 0.2, 0.1, -1.2], target_yaw=0.0)
 
     Each :meth:`update` takes one trial's yaw samples (degrees) and the yaw of the object the
-    robot points at, and returns the new estimate; :attr:`msd` holds the last MSD.
+    robot points at, and returns the new estimate ``e_hat``. The configuration fields mean what
+    the task settings of the same name mean (:meth:`from_task` copies them); the learned state
+    is ``e_hat`` and the last trial's ``msd``, ``h_hat`` and ``interval``.
+
+    ``interval`` is a (low, high) range of the new estimate at ``confidence``: with n samples,
+    ``n' MSD^2 / (s^2 + sigma_n^2)`` is chi-square with n' degrees of freedom (n' = n about the
+    cube, n - 1 about the mean), which bounds the person's spread s and so H_hat; its width grows
+    with the measurement noise.
     """
 
     k: float = 1.0
-    width: float = 10.0
+    """yaw spread per unit of parameter error (degrees per unit)"""
+    width: float = 10.0 ** 0.5
+    """width of the re-engagement function used to turn MSD / k into H_hat"""
     sigma_n: float = 1.0
+    """standard deviation of the tracker's measurement noise (degrees)"""
     noise_correction: bool = False
+    """subtract sigma_n^2 from the squared MSD"""
+    msd_reference: str = "cube"
+    """'cube' (RMS deviation from the pointed object) or 'mean' (sample standard deviation)"""
+    mapping: str = "dynamics"
+    """'dynamics' (engagement dynamics on H_hat) or 'instant' (e_hat read off H_hat)"""
+    confidence: float = 0.95
     eta1: float = 0.1
     eta2: float = 0.05
     e0: float = 5.0
     e_min: float = 0.0
     e_max: float = 10.0
     e_hat: float = field(init=False)
-    msd: float = field(init=False, default=float("nan"))
+    msd: float = field(init=False, default=math.nan)
+    h_hat: float = field(init=False, default=math.nan)
+    interval: tuple[float, float] = field(init=False, default=(math.nan, math.nan))
 
     def __post_init__(self) -> None:
         if not (self.k > 0 and self.width > 0 and self.sigma_n >= 0):
             raise UsageError("EngagementEstimator needs k > 0, width > 0 and sigma_n >= 0")
+        if self.msd_reference not in MSD_REFERENCES:
+            raise UsageError(f"msd_reference={self.msd_reference!r}; valid: "
+                             f"{', '.join(MSD_REFERENCES)}")
+        if self.mapping not in ESTIMATE_MAPS:
+            raise UsageError(f"mapping={self.mapping!r}; valid: {', '.join(ESTIMATE_MAPS)}")
+        if not 0.0 < self.confidence < 1.0:
+            raise UsageError("confidence must lie in (0, 1)")
+        if not self.e_min <= self.e0 <= self.e_max:
+            raise UsageError("EngagementEstimator needs e_min <= e0 <= e_max")
         self.e_hat = self.e0
 
-    def implied_h(self, yaws: np.ndarray | list[float], target_yaw: float) -> float:
+    @classmethod
+    def from_task(cls, task: object) -> EngagementEstimator:
+        """The estimator a simulated robot uses under a :class:`~engagerl.task.TaskConfig`."""
+        from engagerl.task import TaskConfig
+
+        if not isinstance(task, TaskConfig):
+            raise UsageError("from_task needs a TaskConfig")
+        return cls(k=task.hp_k, width=task.hp_width, sigma_n=task.sigma_n,
+                   noise_correction=task.hp_noise_correction, msd_reference=task.hp_msd_reference,
+                   mapping=task.hp_map, eta1=task.eta1, eta2=task.eta2, e0=task.e0,
+                   e_min=task.e_min, e_max=task.e_max)
+
+    # -- one trial ---------------------------------------------------------------------------
+    def _deviations(self, yaws: Sequence[float] | np.ndarray, target_yaw: float) -> np.ndarray:
         y = np.asarray(yaws, dtype=np.float64)
         if y.ndim != 1 or y.size == 0 or not np.all(np.isfinite(y)):
             raise UsageError("yaw samples must be a non-empty 1-D sequence of finite degrees")
-        msd2 = float(np.mean((y - float(target_yaw)) ** 2))
-        self.msd = math.sqrt(msd2)
+        if not math.isfinite(float(target_yaw)):
+            raise UsageError("target_yaw must be a finite angle in degrees")
+        if self.msd_reference == "mean" and y.size < 2:
+            raise UsageError("msd_reference='mean' needs at least two yaw samples per trial")
+        return y - float(target_yaw)
+
+    def _msd2(self, dev: np.ndarray) -> tuple[float, int]:
+        if self.msd_reference == "mean":
+            return float(np.var(dev, ddof=1)), dev.size - 1
+        return float(np.mean(dev * dev)), dev.size
+
+    def _h(self, msd2: float) -> float:
         return float(implied_h(msd2, self.k, self.width, self.sigma_n, self.noise_correction))
 
-    def update(self, yaws: np.ndarray | list[float], target_yaw: float) -> float:
-        h = self.implied_h(yaws, target_yaw)
-        self.e_hat = float(engagement_step(self.e_hat, True, h, self.eta1, self.eta2,
-                                           self.e_min, self.e_max))
+    def _step(self, e_hat: float, h: float) -> float:
+        return float(estimate_step(e_hat, h, self.mapping == "instant", self.eta1, self.eta2,
+                                   self.e_min, self.e_max))
+
+    def implied_h(self, yaws: Sequence[float] | np.ndarray, target_yaw: float) -> float:
+        """H_hat of one trial's samples (sets :attr:`msd`; does not move the estimate)."""
+        msd2, _ = self._msd2(self._deviations(yaws, target_yaw))
+        self.msd = math.sqrt(msd2)
+        return self._h(msd2)
+
+    def spread_interval(self, msd2: float, dof: int) -> tuple[float, float]:
+        """Range of the person's spread s (degrees) consistent with ``msd2`` at ``confidence``."""
+        from scipy import stats
+
+        alpha = 1.0 - self.confidence
+        lo_q, hi_q = stats.chi2.ppf([1.0 - alpha / 2.0, alpha / 2.0], dof)
+        total_lo, total_hi = dof * msd2 / lo_q, dof * msd2 / max(hi_q, 1e-300)
+        n2 = self.sigma_n * self.sigma_n
+        return math.sqrt(max(0.0, total_lo - n2)), math.sqrt(max(0.0, total_hi - n2))
+
+    def update(self, yaws: Sequence[float] | np.ndarray, target_yaw: float) -> float:
+        """Fold in one trial's yaw samples; return the new estimate ``e_hat``."""
+        dev = self._deviations(yaws, target_yaw)
+        msd2, dof = self._msd2(dev)
+        self.msd = math.sqrt(msd2)
+        self.h_hat = self._h(msd2)
+        s_lo, s_hi = self.spread_interval(msd2, dof)
+        # H at the bounds of the spread, read as the point estimate reads the MSD: the expected
+        # squared MSD at spread s is s^2 + sigma_n^2 (and _h removes sigma_n^2 if correcting).
+        n2 = self.sigma_n ** 2
+        h_hi, h_lo = self._h(s_lo * s_lo + n2), self._h(s_hi * s_hi + n2)
+        previous = self.e_hat
+        self.e_hat = self._step(previous, self.h_hat)
+        self.interval = (self._step(previous, h_lo), self._step(previous, h_hi))
         return self.e_hat
 
     def reset(self) -> None:
+        """Forget the learned state (back to e0)."""
         self.e_hat = self.e0
-        self.msd = float("nan")
+        self.msd = math.nan
+        self.h_hat = math.nan
+        self.interval = (math.nan, math.nan)

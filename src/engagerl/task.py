@@ -24,11 +24,14 @@ from engagerl.errors import UsageError
 # Indices of the task vector read by the kernel.
 T_ETA1, T_ETA2, T_WIDTH, T_E0, T_EMIN, T_EMAX, T_LAM, T_PMIN, T_PMAX, T_STEP = range(10)
 T_SIGMA_N, T_HP_K, T_HP_NOBS, T_HP_WIDTH, T_HP_CORR, T_HP_WRONG = range(10, 16)
-N_TASK = 16
+T_HP_MSD_REF, T_HP_MAP = range(16, 18)
+N_TASK = 18
 MAX_ACTIONS = 16
 
 SAMPLING = ("grid", "continuous")
 REWARD_SOURCES = ("engagement", "headpose")
+HP_MSD_REFERENCES = ("cube", "mean")  # engagerl.headpose.MSD_REFERENCES
+HP_MAPS = ("dynamics", "instant")  # engagerl.headpose.ESTIMATE_MAPS
 
 
 @dataclass(frozen=True)
@@ -77,6 +80,11 @@ class TaskConfig:
     """subtract sigma_n^2 from the mean squared deviation before inverting it"""
     hp_wrong_spread: float = 100.0
     """parameter error assumed when the robot points at a non-optimal cube"""
+    hp_msd_reference: str = "cube"
+    """MSD measured from the pointed cube's yaw ('cube') or the samples' own mean ('mean')"""
+    hp_map: str = "dynamics"
+    """e_hat from the engagement dynamics driven by the implied H ('dynamics') or read off
+    it instantly ('instant')"""
     cube_yaws: tuple[float, ...] = (-50.0, -30.0, -10.0, 10.0, 30.0, 50.0)
     """yaw (degrees) of each action's cube, as seen from the person"""
     a_star: tuple[int, ...] | None = field(default=None, repr=False)
@@ -112,6 +120,9 @@ class TaskConfig:
         v[[T_SIGMA_N, T_HP_K, T_HP_NOBS, T_HP_WIDTH, T_HP_CORR, T_HP_WRONG]] = (
             self.sigma_n, self.hp_k, self.hp_n_obs, self.hp_width,
             1.0 if self.hp_noise_correction else 0.0, self.hp_wrong_spread)
+        v[[T_HP_MSD_REF, T_HP_MAP]] = (
+            1.0 if self.hp_msd_reference == "mean" else 0.0,
+            1.0 if self.hp_map == "instant" else 0.0)
         return v
 
     def yaws(self) -> np.ndarray:
@@ -149,6 +160,13 @@ class TaskConfig:
                              f"1..{MAX_ACTIONS}")
         if self.hp_n_obs < 1:
             raise UsageError("task setting hp_n_obs must be >= 1")
+        if self.hp_msd_reference not in HP_MSD_REFERENCES:
+            raise UsageError(f"task setting hp_msd_reference={self.hp_msd_reference!r}; "
+                             f"valid: {', '.join(HP_MSD_REFERENCES)}")
+        if self.hp_msd_reference == "mean" and self.hp_n_obs < 2:
+            raise UsageError("task setting hp_msd_reference='mean' needs hp_n_obs >= 2")
+        if self.hp_map not in HP_MAPS:
+            raise UsageError(f"task setting hp_map={self.hp_map!r}; valid: {', '.join(HP_MAPS)}")
         if len(self.cube_yaws) < self.n_actions:
             raise UsageError(f"cube_yaws needs {self.n_actions} values (one per action)")
         if self.sampling not in SAMPLING:
