@@ -1,0 +1,392 @@
+"""Fitting the open settings of the head-pose experiments to the paper's Tables I-IV.
+
+``engagerl calibrate`` runs this module: a random search over a declared space of open settings
+(person, estimator, agent, protocol; :data:`SEARCH_SPACE`), then an evolutionary refinement of the
+best candidates with more runs. Every candidate is scored by :func:`~engagerl.experiments.tables.
+score_means` on the means of the 40 table cells (Tables I-IV x durations 1..10): how many lie inside
+the paper's interquartile range, and a smooth loss outside it. The seeds of the search are not the
+seed the reproduction reports with, so the reported score is measured on runs the fit never saw.
+
+The paper's claims about the head-pose experiments (C4-C8, :mod:`~engagerl.experiments.claims`)
+are checked on every candidate too: a candidate gains ``CLAIM_WEIGHT`` points per claim that
+holds, beside one point per table mean inside the IQR, so that a fit of the tables that loses the
+paper's qualitative findings does not win.
+
+Candidates that share their person and protocol settings are evaluated in one batched call (the
+agent's parameters vary per run), on common random numbers.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from engagerl.experiments.claims import ClaimCheck, headpose_claims
+from engagerl.experiments.protocols import run_impulses, run_noise_sweep, run_steps
+from engagerl.experiments.settings import HeadposeExperiment
+from engagerl.experiments.tables import METRIC_KEYS, TableScore, score_means
+from engagerl.io import atomic_open, write_csv_atomic
+
+CLAIM_WEIGHT = 4
+"""points per head-pose claim that holds (a table cell inside the IQR scores 1)"""
+SHORTFALL_WEIGHT = 5.0
+"""weight of the claims' shortfalls beside the tables' loss"""
+NOISE_LEVELS = (0.0, 1.0, 2.0, 3.0, 4.0, 5.0)
+"""noise levels of the sweep behind claim C8 during the calibration (fewer than Fig. 6)"""
+
+Candidate = dict[str, Any]
+"""Flat settings: ``person.<TaskConfig field>``, ``agent.<parameter>``, ``protocol.<field>``."""
+
+
+@dataclass(frozen=True)
+class Dimension:
+    """One open setting and the values the search may give it."""
+
+    name: str
+    kind: str
+    """'log' or 'linear' (a float in [low, high]), 'choice' (one of ``choices``)"""
+    low: float = 0.0
+    high: float = 0.0
+    choices: tuple[Any, ...] = ()
+    why: str = ""
+
+    def draw(self, rng: np.random.Generator) -> Any:
+        if self.kind == "choice":
+            return self.choices[int(rng.integers(len(self.choices)))]
+        if self.kind == "log":
+            return float(np.exp(rng.uniform(np.log(self.low), np.log(self.high))))
+        return float(rng.uniform(self.low, self.high))
+
+    def mutate(self, value: Any, rng: np.random.Generator, scale: float) -> Any:
+        if self.kind == "choice":
+            return self.draw(rng) if rng.random() < 0.5 * scale else value
+        if self.kind == "log":
+            x = float(value) * math.exp(scale * rng.normal())
+        else:
+            x = float(value) + scale * (self.high - self.low) * rng.normal()
+        return float(min(max(x, self.low), self.high))
+
+    @property
+    def group(self) -> str:
+        return self.name.split(".", 1)[0]
+
+
+SEARCH_SPACE: tuple[Dimension, ...] = (
+    # The person and the estimator (SPEC.md B, "inferred").
+    Dimension("person.width", "log", 0.8, 5.0,
+              why="width w of H: SPEC.md B reads sigma* = 10 as a variance (w = sqrt(10))"),
+    Dimension("person.hp_width", "log", 0.8, 6.0, why="the estimator's width for MSD/k -> H"),
+    Dimension("person.hp_k", "log", 0.4, 4.0, why="head-yaw spread per unit of parameter error"),
+    Dimension("person.hp_noise_correction", "choice", choices=(False, True),
+              why="subtract the known measurement variance from MSD^2"),
+    Dimension("person.hp_msd_reference", "choice", choices=("cube", "mean"),
+              why="MSD about the pointed cube or about the samples' mean"),
+    Dimension("person.sampling", "choice", choices=("continuous", "grid"),
+              why="parameter drawn from a Gaussian or on the original's grid of step 5"),
+    # The agent (the paper gives none of its values for these experiments).
+    Dimension("agent.gamma", "linear", 0.5, 0.99),
+    Dimension("agent.alpha_c", "log", 0.03, 0.9),
+    Dimension("agent.alpha_a", "log", 0.02, 2.0),
+    Dimension("agent.tau1", "log", 1.0, 50.0),
+    Dimension("agent.tau2", "log", 1.0, 50.0),
+    Dimension("agent.mu", "log", 0.0005, 1.0),
+    Dimension("agent.gain", "log", 1.0, 200.0),
+    # The protocol (the paper gives neither the onset nor the metric window).
+    Dimension("protocol.onset", "choice", choices=(100, 200, 300, 500),
+              why="trials of learning before the perturbation"),
+    Dimension("protocol.window", "choice", choices=(30, 40, 50, 60, 75, 100),
+              why="trials from the perturbation's onset that the metrics read"),
+)
+
+
+def find_dimension(space: Sequence[Dimension], name: str) -> Dimension:
+    for d in space:
+        if d.name == name:
+            return d
+    raise KeyError(name)
+
+
+def apply(base: HeadposeExperiment, cand: Mapping[str, Any], name: str | None = None
+          ) -> HeadposeExperiment:
+    """The experiment ``base`` with a candidate's settings."""
+    agent: dict[str, float] = {}
+    person: dict[str, Any] = {}
+    protocol: dict[str, Any] = {}
+    for key, value in cand.items():
+        group, _, setting = key.partition(".")
+        {"agent": agent, "person": person, "protocol": protocol}[group][setting] = value
+    exp = base.with_changes(agent=agent, person=person, **protocol)
+    return exp.with_changes(name=name) if name else exp
+
+
+def candidate_of(exp: HeadposeExperiment, space: Sequence[Dimension]) -> Candidate:
+    """The values the experiment gives to each dimension of the space."""
+    out: Candidate = {}
+    params = exp.params()
+    task = exp.task([exp.mu_base])
+    for d in space:
+        group, _, setting = d.name.partition(".")
+        if group == "agent":
+            out[d.name] = params[setting]
+        elif group == "person":
+            out[d.name] = getattr(task, setting)
+        else:
+            out[d.name] = getattr(exp, setting)
+    return out
+
+
+@dataclass
+class Evaluated:
+    """One scored candidate."""
+
+    stage: str
+    candidate: Candidate
+    runs: int
+    seed: int
+    means: dict[str, list[float]]
+    score: TableScore
+    claims: list[ClaimCheck]
+
+    @property
+    def claims_passed(self) -> int:
+        return sum(c.passed for c in self.claims)
+
+    @property
+    def points(self) -> int:
+        return self.score.hits + CLAIM_WEIGHT * self.claims_passed
+
+    @property
+    def objective(self) -> float:
+        return self.score.loss + SHORTFALL_WEIGHT * sum(c.shortfall for c in self.claims)
+
+    def key(self) -> tuple[float, float]:
+        """Ranking: most points (table means inside the IQR, claims held), then the loss."""
+        return (-self.points, self.objective)
+
+    def row(self) -> dict[str, Any]:
+        r: dict[str, Any] = {"stage": self.stage, "runs": self.runs, "seed": self.seed,
+                             "points": self.points, "hits": self.score.hits,
+                             "claims": self.claims_passed, "loss": self.score.loss,
+                             "objective": self.objective, "distance": self.score.distance}
+        r.update(self.score.per_table())
+        r.update({c.id: int(c.passed) for c in self.claims})
+        r.update({k: (str(v) if isinstance(v, bool) else v) for k, v in self.candidate.items()})
+        return r
+
+
+def evaluate_group(base: HeadposeExperiment, shared: Mapping[str, Any],
+                   agents: Sequence[Mapping[str, Any]], *, runs: int, seed: int
+                   ) -> list[tuple[dict[str, list[float]], TableScore, list[ClaimCheck]]]:
+    """Score several agents that share person and protocol settings, in one batch per condition.
+
+    Every agent sees the same run ids (common random numbers across candidates).
+    """
+    exp = apply(base, shared)
+    n = len(agents)
+    defaults = exp.params()
+    params: dict[str, object] = {}
+    for name in defaults:
+        key = f"agent.{name}"
+        values = np.array([float(a.get(key, defaults[name])) for a in agents])
+        params[name] = np.repeat(values, runs)
+    run_ids = np.tile(np.arange(runs, dtype=np.uint64), n)
+    total = n * runs
+    imp = run_impulses(exp, exp.durations, runs=total, seed=seed, params=params,
+                       run_ids=run_ids, protocol="calibration")
+    steps = run_steps(exp, runs=total, seed=seed, params=params, run_ids=run_ids,
+                      protocol="calibration-steps")
+    sweep = run_noise_sweep(exp, NOISE_LEVELS, runs=total, seed=seed, params=params,
+                            run_ids=run_ids)
+    out = []
+    for j in range(n):
+        sl = slice(j * runs, (j + 1) * runs)
+        imp_j = {d: r.subset(sl) for d, r in imp.items()}
+        means = {k: [float(imp_j[d].metrics[k].mean()) for d in exp.durations]
+                 for k in METRIC_KEYS}
+        checks = headpose_claims(steps.subset(sl), imp_j,
+                                 {s: r.subset(sl) for s, r in sweep.items()}, exp)
+        out.append((means, score_means(means, exp.durations), checks))
+    return out
+
+
+def split(cand: Mapping[str, Any]) -> tuple[Candidate, Candidate]:
+    """(person and protocol settings, agent settings)."""
+    shared = {k: v for k, v in cand.items() if not k.startswith("agent.")}
+    agent = {k: v for k, v in cand.items() if k.startswith("agent.")}
+    return shared, agent
+
+
+@dataclass
+class CalibrationResult:
+    base: HeadposeExperiment
+    space: tuple[Dimension, ...]
+    evaluated: list[Evaluated] = field(default_factory=list)
+
+    @property
+    def best(self) -> Evaluated:
+        """The best validated candidate (else the best refined one, else the best drawn)."""
+        for stage in ("validate", "refine"):
+            pool = [e for e in self.evaluated if e.stage == stage or
+                    (stage == "refine" and e.stage.startswith("gen"))]
+            if pool:
+                return min(pool, key=Evaluated.key)
+        return min(self.evaluated, key=Evaluated.key)
+
+    def best_experiment(self, name: str = "calibrated") -> HeadposeExperiment:
+        return apply(self.base, self.best.candidate, name=name)
+
+
+def calibrate(base: HeadposeExperiment, *, space: Sequence[Dimension] = SEARCH_SPACE,
+              samples: int = 120, agents_per_sample: int = 8, runs: int = 50,
+              generations: int = 12, children: int = 16, elite: int = 6,
+              refine_runs: int = 100, validate: int = 8, validate_runs: int = 400,
+              seed: int = 1000,
+              progress: Callable[[int], None] | None = None) -> CalibrationResult:
+    """Random search (``samples`` person/protocol draws x ``agents_per_sample`` agents, ``runs``
+    runs each), then ``generations`` of refinement: the ``elite`` best start one lineage each,
+    re-scored with ``refine_runs`` runs; each generation mutates every lineage's best into
+    ``children // elite`` new candidates, which replace it when they score at least as well.
+    Last, the ``validate`` best distinct candidates are re-scored with ``validate_runs`` runs on a
+    fresh seed, and the best of those is the result (this tempers the luck of the selection).
+    Seeds: ``seed`` (search), ``seed + 1`` (refinement), ``seed + 2`` (validation).
+    """
+    rng = np.random.default_rng(seed)
+    space = tuple(space)
+    result = CalibrationResult(base, space)
+    tick = progress or (lambda n: None)
+    start = candidate_of(base, space)
+
+    def score(stage: str, shared: Candidate, agents: Sequence[Candidate], n_runs: int,
+              s: int) -> list[Evaluated]:
+        scored = evaluate_group(base, shared, agents, runs=n_runs, seed=s)
+        out = [Evaluated(stage, {**shared, **a}, n_runs, s, m, sc, ch)
+               for a, (m, sc, ch) in zip(agents, scored, strict=True)]
+        result.evaluated.extend(out)
+        tick(len(agents))
+        return out
+
+    # Stage 1: random search, the base configuration included.
+    shared0, agent0 = split(start)
+    score("random", shared0, [agent0], runs, seed)
+    for _ in range(samples):
+        shared = {d.name: d.draw(rng) for d in space if d.group != "agent"}
+        agents = [{d.name: d.draw(rng) for d in space if d.group == "agent"}
+                  for _ in range(agents_per_sample)]
+        score("random", shared, agents, runs, seed)
+    # Stage 2: refinement with more runs on another seed, one lineage per elite so that the
+    # search keeps several basins instead of collapsing onto the luckiest draw of stage 1.
+    rseed = seed + 1
+    pool = sorted(result.evaluated, key=Evaluated.key)[:elite]
+    lineages: list[Evaluated] = []
+    for e in pool:
+        shared, agent = split(e.candidate)
+        lineages += score("refine", shared, [agent], refine_runs, rseed)
+    per_lineage = max(1, children // max(len(lineages), 1))
+    for g in range(generations):
+        scale = 0.35 * (1.0 - g / max(generations, 1)) + 0.05
+        for i, parent in enumerate(list(lineages)):
+            for _ in range(per_lineage):
+                child = {d.name: (d.mutate(parent.candidate[d.name], rng, scale)
+                                  if rng.random() < 0.5 else parent.candidate[d.name])
+                         for d in space}
+                shared, agent = split(child)
+                kid = score(f"gen{g + 1}", shared, [agent], refine_runs, rseed)[0]
+                if kid.key() <= lineages[i].key():
+                    lineages[i] = kid
+    # Stage 3: the best of each lineage (then the next best distinct candidates), re-scored
+    # with many runs on a fresh seed.
+    seen: set[str] = set()
+    finalists: list[Evaluated] = []
+    ranked = sorted(lineages, key=Evaluated.key) + sorted(
+        (e for e in result.evaluated if e.stage != "random"), key=Evaluated.key)
+    for e in ranked:
+        tag = json.dumps(e.candidate, sort_keys=True, default=str)
+        if tag not in seen:
+            seen.add(tag)
+            finalists.append(e)
+        if len(finalists) >= validate:
+            break
+    for e in finalists:
+        shared, agent = split(e.candidate)
+        score("validate", shared, [agent], validate_runs, seed + 2)
+    return result
+
+
+def total_evaluations(samples: int, agents_per_sample: int, generations: int, children: int,
+                      elite: int, validate: int = 0) -> int:
+    per_lineage = max(1, children // max(elite, 1))
+    return (1 + samples * agents_per_sample + elite + generations * elite * per_lineage
+            + validate)
+
+
+def write_calibration(result: CalibrationResult, directory: Path) -> dict[str, Path]:
+    """``candidates.csv`` (every scored candidate) and ``best.json``."""
+    directory.mkdir(parents=True, exist_ok=True)
+    rows = [e.row() for e in result.evaluated]
+    names = list(rows[0])
+    cols = {n: [r.get(n, "") for r in rows] for n in names}
+    cand_path = directory / "candidates.csv"
+    write_csv_atomic(cand_path, cols)
+    best = result.best
+    payload = {
+        "score": {"hits": best.score.hits, "cells": best.score.cells,
+                  "loss": best.score.loss, "distance": best.score.distance,
+                  "per_table": best.score.per_table(),
+                  "claims": {c.id: c.passed for c in best.claims},
+                  "points": best.points, "objective": best.objective},
+        "runs": best.runs, "seed": best.seed, "stage": best.stage,
+        "candidate": best.candidate,
+        "means": best.means,
+        "experiment": result.best_experiment().describe(),
+    }
+    best_path = directory / "best.json"
+    with atomic_open(best_path) as fh:
+        json.dump(payload, fh, indent=2, default=str)
+        fh.write("\n")
+    return {"candidates": cand_path, "best": best_path}
+
+
+def python_snippet(exp: HeadposeExperiment, candidate: Mapping[str, Any]) -> str:
+    """The candidate as keyword arguments of :class:`HeadposeExperiment` (for configs.py)."""
+    agent = {k.split(".", 1)[1]: v for k, v in candidate.items() if k.startswith("agent.")}
+    person = {k.split(".", 1)[1]: v for k, v in candidate.items() if k.startswith("person.")}
+    protocol = {k.split(".", 1)[1]: v for k, v in candidate.items()
+                if k.startswith("protocol.")}
+
+    def fmt(d: Mapping[str, Any]) -> str:
+        return "{" + ", ".join(f"{k!r}: {_round(v)!r}" for k, v in d.items()) + "}"
+
+    lines = [f"agent={fmt(agent)},", f"person={fmt(person)},"]
+    lines += [f"{k}={v!r}," for k, v in protocol.items()]
+    return "\n".join(lines)
+
+
+def _round(v: Any) -> Any:
+    if isinstance(v, float):
+        return float(f"{v:.4g}")
+    return v
+
+
+def format_score(score: TableScore, claims: Sequence[ClaimCheck] = ()) -> str:
+    per = ", ".join(f"{k} {v}/10" for k, v in score.per_table().items())
+    text = (f"{score.hits}/{score.cells} table means inside the paper's IQR ({per}); "
+            f"loss {score.loss:.3f}, normalised distance {score.distance:.3f}")
+    if claims:
+        held = [c.id for c in claims if c.passed]
+        text += (f"; claims {len(held)}/{len(claims)} hold"
+                 f" ({', '.join(held) if held else 'none'})")
+    return text
+
+
+def iter_dimensions(space: Iterable[Dimension]) -> Iterable[str]:
+    for d in space:
+        if d.kind == "choice":
+            yield f"{d.name}: one of {', '.join(map(str, d.choices))}"
+        else:
+            yield f"{d.name}: {d.kind} in [{d.low:g}, {d.high:g}]"

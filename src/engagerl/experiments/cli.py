@@ -1,0 +1,137 @@
+"""Subcommands ``reproduce`` and ``calibrate`` (registered by :mod:`engagerl.cli`)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from engagerl.errors import UsageError
+
+
+def _positive(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{text} must be >= 1")
+    return n
+
+
+def _count(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"{text} must be >= 0")
+    return n
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from engagerl.experiments.configs import get_config
+    from engagerl.experiments.reproduce import reproduce
+
+    exp = get_config(args.config)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} exists and is not a directory")
+    res = reproduce(exp, out, seed=args.seed, quick=args.quick, progress=not args.no_progress)
+    n_pass = sum(c.passed for c in res.claims)
+    print(f"reproduction of the seed paper (configuration {exp.name}, seed {args.seed}"
+          f"{', quick' if args.quick else ''}) written to {out} in {res.seconds:.1f} s")
+    print(f"  Tables I-IV: {res.score.hits}/{res.score.cells} means inside the paper's IQR "
+          f"({', '.join(f'{k} {v}' for k, v in res.score.per_table().items())})")
+    print(f"  claims: {n_pass}/{len(res.claims)} pass "
+          f"({', '.join(c.id + (' pass' if c.passed else ' FAIL') for c in res.claims)})")
+    print(f"  report: {out / 'report.md'}")
+    return 0
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    from engagerl.experiments import calibration as cal
+    from engagerl.experiments.configs import get_config
+
+    base = get_config(args.base)
+    if args.quick:
+        args.samples, args.agents, args.generations, args.children = 2, 2, 1, 2
+        args.elite, args.runs, args.refine_runs = 2, 5, 5
+        args.validate, args.validate_runs = 1, 5
+    total = cal.total_evaluations(args.samples, args.agents, args.generations, args.children,
+                                  args.elite, args.validate)
+    bar = None
+    if not args.no_progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, desc="calibrate", unit="candidate", file=sys.stderr)
+    try:
+        result = cal.calibrate(base, samples=args.samples, agents_per_sample=args.agents,
+                               runs=args.runs, generations=args.generations,
+                               children=args.children, elite=args.elite,
+                               refine_runs=args.refine_runs, validate=args.validate,
+                               validate_runs=args.validate_runs, seed=args.seed,
+                               progress=bar.update if bar is not None else None)
+    finally:
+        if bar is not None:
+            bar.close()
+    paths = cal.write_calibration(result, Path(args.out))
+    best = result.best
+    print(f"calibrated {len(result.evaluated)} candidates from configuration {base.name} "
+          f"(search seed {args.seed})")
+    print(f"  best ({best.stage}, {best.runs} runs, seed {best.seed}): "
+          f"{cal.format_score(best.score, best.claims)}")
+    print("  settings (HeadposeExperiment keyword arguments):")
+    for line in cal.python_snippet(base, best.candidate).splitlines():
+        print(f"    {line}")
+    print(f"  every candidate: {paths['candidates']}; the best: {paths['best']}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from engagerl.experiments.configs import CONFIGS, DEFAULT_CONFIG
+
+    p = sub.add_parser("reproduce", help="run every experiment of the seed paper: figures 1-6, "
+                                         "tables I-IV and report.md")
+    p.add_argument("--out", default="reproduction", metavar="DIR",
+                   help="output directory (default: ./reproduction)")
+    p.add_argument("--quick", action="store_true",
+                   help="few runs, small figures: a smoke test in seconds, not the reproduction")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--config", default=DEFAULT_CONFIG, metavar="NAME",
+                   help=f"experiment configuration: {', '.join(CONFIGS)} "
+                        f"(default {DEFAULT_CONFIG})")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.set_defaults(handler=cmd_reproduce)
+
+    p = sub.add_parser("calibrate", help="fit the open settings of the head-pose experiments "
+                                         "to the paper's Tables I-IV")
+    p.add_argument("--out", default="calibration", metavar="DIR",
+                   help="output directory for candidates.csv and best.json "
+                        "(default: ./calibration)")
+    p.add_argument("--base", default="spec-first-try", metavar="NAME",
+                   help=f"configuration to start from: {', '.join(CONFIGS)} "
+                        "(default spec-first-try)")
+    p.add_argument("--samples", type=_count, default=200,
+                   help="random draws of the person/estimator/protocol settings (default 200)")
+    p.add_argument("--agents", type=_positive, default=8,
+                   help="agent parameter draws per sample (default 8)")
+    p.add_argument("--runs", type=_positive, default=50,
+                   help="runs per candidate in the random search (default 50)")
+    p.add_argument("--generations", type=_count, default=40,
+                   help="refinement generations (default 40)")
+    p.add_argument("--children", type=_positive, default=16,
+                   help="candidates per generation (default 16)")
+    p.add_argument("--elite", type=_positive, default=6,
+                   help="candidates kept between generations (default 6)")
+    p.add_argument("--refine-runs", type=_positive, default=150,
+                   help="runs per candidate in the refinement (default 150)")
+    p.add_argument("--validate", type=_count, default=8,
+                   help="best distinct candidates re-scored at the end (default 8)")
+    p.add_argument("--validate-runs", type=_positive, default=400,
+                   help="runs per candidate in the validation (default 400)")
+    p.add_argument("--seed", type=int, default=1000,
+                   help="search seed (default 1000; refinement seed + 1, validation seed + 2)")
+    p.add_argument("--quick", action="store_true", help="a tiny search (smoke test)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.set_defaults(handler=cmd_calibrate)
