@@ -12,7 +12,8 @@ temporary directory, and times the whole call (starting the workers, loading the
 kernel, writing the Parquet chunks). Agent-steps per second = settings x 5000 / wall time.
 Scaling efficiency with n workers = rate(n) / (n x rate(1)). Without ``--full`` the time of
 the 10^6-sample search is an extrapolation from the best measured rate, labelled as such.
-The 1-minute load average is printed: other processes on the machine lower every number.
+The 1-minute load average is printed, and for local workers the CPU share (their CPU time
+over wall time x workers): other processes on the machine lower every number.
 """
 
 from __future__ import annotations
@@ -49,12 +50,29 @@ def measure(spec: SweepSpec, executor: Executor, chunk_size: int | None = None
     from engagerl.sweep import run_sweep
 
     with tempfile.TemporaryDirectory(prefix="bench-sweep-") as d:
+        cpu0 = _cpu_seconds()
         t0 = time.perf_counter()
         report = run_sweep(spec, Path(d) / "out", executor=executor, chunk_size=chunk_size,
                            progress=False)
         wall = time.perf_counter() - t0
+        cpu = _cpu_seconds() - cpu0
+    workers = getattr(executor, "workers", 1)
     return {"settings": report.new_settings, "steps": report.agent_steps, "wall": wall,
-            "rate": report.agent_steps / wall, "engine": report.engine_seconds}
+            "rate": report.agent_steps / wall, "engine": report.engine_seconds,
+            "cpu_share": cpu / (wall * workers)}
+
+
+def _cpu_seconds() -> float:
+    """CPU time of this process and of its finished children (the local worker pools).
+
+    CPU time / (wall time x workers) near 100 % means the workers had their cores to
+    themselves; much less means other processes shared the machine.
+    """
+    import resource
+
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -108,15 +126,17 @@ def main(argv: list[str] | None = None) -> int:
 
     print()
     print(f"| {'executor':34s} | {'wall s':>7s} | {'agent-steps/s':>13s} | "
-          f"{'efficiency':>10s} |")
-    print(f"|{'-' * 36}|{'-' * 9}|{'-' * 15}|{'-' * 12}|")
+          f"{'efficiency':>10s} | {'CPU share':>9s} |")
+    print(f"|{'-' * 36}|{'-' * 9}|{'-' * 15}|{'-' * 12}|{'-' * 11}|")
     for group in (rows, dask_rows):
         if not group:
             continue
         r1 = group[0][1]["rate"]
         for k, (label, m) in enumerate(group):
             eff = m["rate"] / ((k + 1) * r1)
-            print(f"| {label:34s} | {m['wall']:7.1f} | {m['rate']:13.3g} | {eff:10.0%} |")
+            share = f"{m['cpu_share']:9.0%}" if group is rows else f"{'n/a':>9s}"
+            print(f"| {label:34s} | {m['wall']:7.1f} | {m['rate']:13.3g} | {eff:10.0%} | "
+                  f"{share} |")
     best = max(m["rate"] for _, m in rows + dask_rows)
     full_steps = base.agent_steps
     print()
@@ -126,7 +146,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.full:
         m = measure(base, LocalExecutor(cores), args.chunk_size)
         print(f"10^6-sample meta random search, MEASURED with {cores} local workers: "
-              f"{m['wall'] / 60:.1f} min ({m['rate']:.3g} agent-steps/s)")
+              f"{m['wall'] / 60:.1f} min ({m['rate']:.3g} agent-steps/s, CPU share "
+              f"{m['cpu_share']:.0%})")
     print(f"load average at end {_load()}")
     return 0
 
