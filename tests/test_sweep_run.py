@@ -112,7 +112,8 @@ def test_local_pool_survives_a_killed_worker_process(tmp_path):
     np.testing.assert_array_equal(np.stack(df["engagement_runs"].to_numpy()), e)
 
 
-def test_interrupted_sweep_resumes_without_loss_or_duplicates(tmp_path, small, small_dir):
+def test_interrupted_sweep_resumes_without_loss_or_duplicates(tmp_path, small, small_dir,
+                                                              capsys):
     spec, _ = small
     out = tmp_path / "o"
     seen = []
@@ -128,8 +129,12 @@ def test_interrupted_sweep_resumes_without_loss_or_duplicates(tmp_path, small, s
     report = run_sweep(spec, out, chunk_size=5, progress=False)
     assert report.resumed_settings == 10 and report.new_settings == 14 and report.complete
     assert_same_results(results(out), results(small_dir))
-    # a finished sweep runs nothing more
+    # a finished sweep runs nothing more; other code than the first session's is flagged
+    m = json.loads((out / "manifest.json").read_text())
+    m["git_revision"] = "0" * 40
+    (out / "manifest.json").write_text(json.dumps(m))
     again = run_sweep(spec, out, chunk_size=5, progress=False)
+    assert "resuming a sweep started with engagerl" in capsys.readouterr().err
     assert again.new_chunks == 0 and again.resumed_settings == 24
     assert len(json.loads((out / "manifest.json").read_text())["sessions"]) == 3
 

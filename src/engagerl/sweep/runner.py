@@ -75,6 +75,8 @@ def run_sweep(
     executor = executor or InProcessExecutor()
     store = SweepStore(out_dir)
     found = store.open(plan, {"executor": executor.description, "chunk_size": size})
+    for note in store.warnings:
+        print(f"engagerl sweep: warning: {note}", file=sys.stderr)
     covered = [(c.start, c.stop) for c in found]
     resumed = sum(b - a for a, b in covered)
     pending = plan.pending(covered, size)

@@ -100,6 +100,8 @@ class SweepStore:
 
     def __init__(self, directory: str | os.PathLike[str]) -> None:
         self.dir = Path(directory)
+        self.warnings: list[str] = []
+        """notes for the user from :meth:`open` (e.g. resuming with other code)"""
 
     @property
     def manifest_path(self) -> Path:
@@ -140,6 +142,15 @@ class SweepStore:
                     f"({manifest.get('sweep', {}).get('name', '?')!r}, identity "
                     f"{str(manifest.get('identity'))[:12]}, not {plan.identity[:12]}); "
                     "use another --out directory or remove this one")
+            first = {"engagerl": manifest.get("versions", {}).get("engagerl"),
+                     "git": manifest.get("git_revision")}
+            now = {"engagerl": session["versions"]["engagerl"], "git": session["git_revision"]}
+            if first != now:
+                self.warnings.append(
+                    f"resuming a sweep started with engagerl {first['engagerl']} (git "
+                    f"{first['git'] or 'unknown'}) with engagerl {now['engagerl']} (git "
+                    f"{now['git'] or 'unknown'}): if the engine changed, old and new chunks "
+                    "may not be comparable")
             manifest.setdefault("sessions", []).append(session)
         else:
             manifest = {
