@@ -260,11 +260,19 @@ def _take(it: Iterator[WorkUnit], n: int) -> list[WorkUnit]:
     return out
 
 
+def available_cores() -> int:
+    """Cores this process may run on (its CPU affinity where the OS tells, else the count)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # not on Linux
+        return os.cpu_count() or 1
+
+
 def make_executor(*, workers: int | None = None, scheduler: str | None = None) -> Executor:
     """The executor the command line asks for (``--workers``, ``--scheduler``)."""
     if scheduler:
         return DaskExecutor(scheduler, min_workers=workers or 1)
-    n = workers if workers is not None else (os.cpu_count() or 1)
+    n = workers if workers is not None else available_cores()
     if n < 1:
         raise UsageError(f"--workers={n} must be >= 1")
     return InProcessExecutor() if n == 1 else LocalExecutor(n)
