@@ -117,13 +117,18 @@ def format_table(table: Any, manifest: dict[str, Any], *, metric: str, level: fl
 
 
 def is_tcds_task(manifest: dict[str, Any]) -> bool:
-    """Whether the sweep ran the original TCDS task (so bestModels100.csv is comparable)."""
+    """Whether the sweep ran the original TCDS task (so bestModels100.csv is comparable).
+
+    A setting missing from an older manifest counts as its default.
+    """
+    import json
+
     ref = asdict(TaskConfig())
     ref.pop("a_star")
     ref.pop("mu_star")
-    import json
-
-    return json.loads(json.dumps(ref)) == manifest["sweep"]["task"]
+    ref = json.loads(json.dumps(ref))
+    task = manifest["sweep"]["task"]
+    return all(task.get(k, v) == v for k, v in ref.items())
 
 
 def stored_comparison(table: Any, manifest: dict[str, Any], level: float) -> str | None:
