@@ -225,7 +225,7 @@ def ktd_update(vec, kv, P, L, Y, n, a, r, gamma, kappa, var_obs):
 
 # ---------------------------------------------------------------------------------------
 # Draws.
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def draw_grid(vec, off, center, sigma, u, pmin, step, n_grid):
     """Index of the grid point drawn from weights exp(-(x_i - center)^2 / (2 sigma^2)).
 
