@@ -68,16 +68,11 @@ class TraceStats:
         return cls(mean, std)
 
 
-@dataclass
-class ImpulseResult:
-    """One impulse condition: per-run metrics and traces (runs x (trials + 1))."""
+class _TraceView:
+    """Per-trial summaries of a result's ``trace``, computed once (``_stats`` caches them)."""
 
-    duration: int
-    sigma_n: float
-    mu_star: np.ndarray
-    metrics: dict[str, np.ndarray]
     trace: dict[str, np.ndarray]
-    _stats: TraceStats | None = field(default=None, repr=False)
+    _stats: TraceStats | None
 
     @property
     def stats(self) -> TraceStats:
@@ -88,6 +83,18 @@ class ImpulseResult:
     @property
     def engagement(self) -> np.ndarray:
         return self.trace["engagement"]
+
+
+@dataclass
+class ImpulseResult(_TraceView):
+    """One impulse condition: per-run metrics and traces (runs x (trials + 1))."""
+
+    duration: int
+    sigma_n: float
+    mu_star: np.ndarray
+    metrics: dict[str, np.ndarray]
+    trace: dict[str, np.ndarray]
+    _stats: TraceStats | None = field(default=None, repr=False)
 
     def subset(self, runs: slice) -> ImpulseResult:
         """The same condition restricted to some runs (one agent of a calibration batch)."""
@@ -142,22 +149,13 @@ def run_noise_sweep(exp: HeadposeExperiment, levels: Sequence[float], *, runs: i
 
 
 @dataclass
-class StepResult:
+class StepResult(_TraceView):
     """The step-change protocol: the schedule and the per-run traces."""
 
     mu_star: np.ndarray
     trace: dict[str, np.ndarray]
     _stats: TraceStats | None = field(default=None, repr=False)
 
-    @property
-    def stats(self) -> TraceStats:
-        if self._stats is None:
-            self._stats = TraceStats.of(self.trace)
-        return self._stats
-
-    @property
-    def engagement(self) -> np.ndarray:
-        return self.trace["engagement"]
 
     @property
     def first_run(self) -> dict[str, np.ndarray]:
