@@ -31,16 +31,19 @@ def test_env_passes_checker():
     check_env(gym.make("engagerl/TCDS-v0").unwrapped, skip_render_check=True)
 
 
-def test_online_agent_in_env_equals_batched_run():
+@pytest.mark.parametrize("model", ["meta", "fixed", "sigma2q", "hybrid", "kalman-ql"])
+def test_online_agent_in_env_equals_batched_run(model):
+    # The batch reuses the decision's outputs when the next state is the same (one-state
+    # task); the online agent recomputes them from the features: both must agree exactly.
     task = TaskConfig(blocks=2, block_length=500)
     env = gym.make("engagerl/TCDS-v0", task=task)
-    es = _episode(env, OnlineAgent("meta", preset="tcds-best", seed=5), seed=0)
-    batch = simulate("meta", preset_params("meta", "tcds-best"), runs=1, seed=5, task=task,
+    es = _episode(env, OnlineAgent(model, preset="tcds-best", seed=5), seed=0)
+    batch = simulate(model, preset_params(model, "tcds-best"), runs=1, seed=5, task=task,
                      trace=True)
     assert batch.trace is not None
-    np.testing.assert_allclose(es, batch.trace["engagement"][0], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(es, batch.trace["engagement"][0])
     # same seed, same rollout
-    es2 = _episode(env, OnlineAgent("meta", preset="tcds-best", seed=5), seed=0)
+    es2 = _episode(env, OnlineAgent(model, preset="tcds-best", seed=5), seed=0)
     np.testing.assert_array_equal(es, es2)
 
 

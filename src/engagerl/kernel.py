@@ -308,7 +308,7 @@ def grid_logprob(center, sigma, x, pmin, step, n_grid):
 @numba.njit(cache=True)
 def agent_run(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star,
               W, vec, sc, hrng, tvl, key, n_steps, init, draw, task_reward,
-              rec_a, rec_theta, rec_r, trace, tr_i, rp):
+              rec_a, rec_theta, rec_r, trace, tr_i, rp, same_state=False):
     """Run `n_steps` steps of one agent; returns (sum of engagement, sum of reward, key).
 
     * ``init``: first take the initial decision (step 7 alone), as at the start of a run.
@@ -318,6 +318,10 @@ def agent_run(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star,
       otherwise step t's reward is ``rec_r[t]``.
     * ``trace`` (N_TRACE x R x T+1) is written at run ``tr_i`` when it has T+1 columns;
       ``rp`` (T+1 x N_REPLAY), the full replay trace, when it has T+1 rows.
+    * ``same_state``: the next state is always the decision's state (s = s', one-state
+      tasks such as TCDS). The outputs computed for the decision (Q, ACT, V) then serve the
+      next step's updates, and after learning only the learned action's rows and V are
+      recomputed: the same numbers as the general path, with a fifth of the dot products.
     State lives in W, vec, sc (and the person's stream in hrng), so calls can be chained.
     """
     A = W.shape[0] // 2
@@ -419,22 +423,31 @@ def agent_run(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star,
             if kalman:
                 ktd_update(vec, o_kv, o_P, o_L, o_Y, A, a, r, gamma, kappa, var_obs)
             # -- 4. Q-learning (Eq. 1-2) -----------------------------------------------------
-            qmax = -np.inf
-            for j in range(A):
-                q = 0.0
+            if same_state:  # s' = s = the decision's state: its outputs are in vec already
+                qmax = -np.inf
+                for j in range(A):
+                    qmax = max(qmax, vec[o_q + j])
+                q_sa = vec[o_q + a]
+                act_a = vec[o_act + a]
+                v_s = v_now
+                v_n = v_now
+            else:
+                qmax = -np.inf
+                for j in range(A):
+                    q = 0.0
+                    for k in range(n_idx.shape[0]):
+                        q += n_val[k] * W[j, n_idx[k]]
+                    qmax = max(qmax, q)
+                q_sa = 0.0
+                v_s = 0.0
+                v_n = 0.0
+                act_a = 0.0
+                for k in range(s_idx.shape[0]):
+                    q_sa += s_val[k] * W[a, s_idx[k]]
+                    v_s += s_val[k] * W[2 * A, s_idx[k]]
+                    act_a += s_val[k] * W[A + a, s_idx[k]]
                 for k in range(n_idx.shape[0]):
-                    q += n_val[k] * W[j, n_idx[k]]
-                qmax = max(qmax, q)
-            q_sa = 0.0
-            v_s = 0.0
-            v_n = 0.0
-            act_a = 0.0
-            for k in range(s_idx.shape[0]):
-                q_sa += s_val[k] * W[a, s_idx[k]]
-                v_s += s_val[k] * W[2 * A, s_idx[k]]
-                act_a += s_val[k] * W[A + a, s_idx[k]]
-            for k in range(n_idx.shape[0]):
-                v_n += n_val[k] * W[2 * A, n_idx[k]]
+                    v_n += n_val[k] * W[2 * A, n_idx[k]]
             dq = r + gamma * qmax - q_sa
             if need_s2q:
                 vec[o_s2q + a] = (1.0 - alpha_q) * vec[o_s2q + a] + alpha_q * dq * dq
@@ -450,7 +463,9 @@ def agent_run(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star,
                 W[2 * A, f] += alpha_c * delta * s_val[k]
                 W[A + a, f] += step_a * s_val[k]
         # -- 7. decide: outputs in the new state, KTD prediction, beta, softmax ---------------
-        for j in range(A):
+        # (With same_state only the rows of the action just learned have changed.)
+        j_lo, j_hi = (a, a + 1) if same_state and t >= 0 else (0, A)
+        for j in range(j_lo, j_hi):
             q = 0.0
             act = 0.0
             for k in range(n_idx.shape[0]):
@@ -626,7 +641,7 @@ def simulate_batch(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s_va
         sum_e, sum_r, key = agent_run(params[i], opts, tvl, s_idx, s_val, s_idx, s_val,
                                       a_star, mu_star, W, vec, sc, hrng, tvl, key, T, True,
                                       True, True, no_rec_i, no_rec_f, no_rec_f, trace, i,
-                                      no_rp)
+                                      no_rp, True)
         out_e[i] = (sum_e + tv[T_E0]) / (T + 1)
         out_r[i] = sum_r / (T + 1)
 
