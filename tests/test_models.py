@@ -2,18 +2,32 @@
 
 from __future__ import annotations
 
+import csv
+
 import numpy as np
 import pytest
 
 from engagerl.engine import simulate
 from engagerl.errors import UsageError
-from engagerl.models import MODELS, get_model, param_matrix, preset_params, stored_results
+from engagerl.models import (
+    MODELS,
+    get_model,
+    param_matrix,
+    parse_results,
+    preset_params,
+    stored_results,
+)
+from engagerl.replay import ll_optimal_action
 
-# The two models whose stored means this implementation does not reach (see README,
-# "Known deviations"): every logged quantity of the fixed model replays exactly, so the gap
-# lies in something the published code does not show (its sampling helpers are not part of
-# it). Strict: if they start to pass, the marks must go.
+# The two models whose stored rows of bestModels100.csv this implementation does not reproduce
+# (README, "Known deviations"; benchmarks/audit_stored_results.py prints the evidence). Neither
+# row is a 100-run estimate at its own parameters: the fixed row's statistics are copied from
+# bestModels.csv row 1 (other parameters, 10 runs), and both rows match the best of many 10-run
+# groups, as a grid search that keeps its best 10-run mean produces. Strict: if they start to
+# pass, the marks must go.
 KNOWN_GAPS = {"fixed", "sigma2q"}
+GAP_REASON = ("stored row is not a 100-run estimate at its parameters (fixed: statistics of "
+              "bestModels.csv row 1; both match a best-of-many 10-run selection); see README")
 
 
 def test_seven_models_are_distinct_rule_triples():
@@ -50,7 +64,7 @@ def test_param_matrix_validation():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("model", [
-    pytest.param(m, marks=pytest.mark.xfail(strict=True, reason="known gap, see README"))
+    pytest.param(m, marks=pytest.mark.xfail(strict=True, reason=GAP_REASON))
     if m in KNOWN_GAPS else m for m in MODELS])
 def test_stored_results_within_three_standard_errors(model):
     ref = stored_results()[model]
@@ -59,3 +73,46 @@ def test_stored_results_within_three_standard_errors(model):
     se = np.hypot(s["std_engagement"], ref["std_engagement"]) / np.sqrt(100)
     assert abs(s["mean_engagement"] - ref["mean_engagement"]) < 3 * se, (
         s["mean_engagement"], ref["mean_engagement"], se)
+
+
+def _read_rows(path):
+    with path.open(newline="") as fh:
+        return {row["model"]: row for row in csv.DictReader(fh)}
+
+
+def test_fixed_row_statistics_are_copied_from_bestmodels_row1(data_dir):
+    """bestModels100.csv's fixed row carries bestModels.csv row 1's statistics, not its own."""
+    new, old = _read_rows(data_dir / "bestModels100.csv"), _read_rows(data_dir / "bestModels.csv")
+    stats = [k for k in new["1"] if k != "model" and not k.startswith("p")]
+    assert len(stats) == 8
+    assert [new["1"][k] for k in stats] == [old["1"][k] for k in stats]  # the same characters
+    params = [f"p{i}" for i in range(1, 11)]
+    assert [float(new["1"][k]) for k in params] != [float(old["1"][k]) for k in params]
+    assert (float(old["1"]["p1"]), float(old["1"]["p5"])) == (49.40244911, 15.0)
+    assert (float(new["1"]["p1"]), float(new["1"]["p5"])) == (35.0, 19.0)
+    # No other model shares its statistics between the two tables.
+    assert all(new[m][k] != old[m][k] for m in "234567" for k in ("mean_engagement",
+                                                                   "ll_action_mean"))
+    assert parse_results((data_dir / "bestModels.csv").read_text()).keys() == MODELS.keys()
+
+
+@pytest.mark.parametrize("model", [
+    pytest.param(m, marks=pytest.mark.xfail(strict=True, reason=GAP_REASON))
+    if m in KNOWN_GAPS else m for m in MODELS])
+def test_stored_ll_action_within_three_standard_errors(model):
+    """ll_action of bestModels100.csv: the mean over runs of sum_t log max(P(a*), 1e-100).
+
+    It scores the probability of the task's optimal action at each decision, not of the
+    decision taken (BBrobotDecides.m, BBrunTask.m). The probabilities come from replaying each
+    simulated run's own decisions and rewards; the decision made after trial t is scored
+    against the optimum of trial t, the trial just completed (ll_optimal_action).
+    """
+    ref = stored_results()[model]
+    params = preset_params(model, "tcds-best")
+    res = simulate(model, params, runs=100, seed=0, trace=True)
+    assert res.trace is not None
+    ll = ll_optimal_action(model, params, res.trace)
+    assert ll.shape == (100,) and np.all(np.isfinite(ll))
+    se = np.hypot(ll.std(ddof=1), ref["ll_action_std"]) / np.sqrt(100)
+    assert abs(ll.mean() - ref["ll_action_mean"]) < 3 * se, (
+        ll.mean(), ref["ll_action_mean"], se)

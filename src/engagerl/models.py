@@ -134,14 +134,32 @@ _PVEC_NAMES[7] = _PVEC_NAMES[2]
 PRESETS = ("default", "tcds-best")
 
 
-def stored_results() -> dict[str, dict[str, float]]:
-    """Rows of bestModels100.csv keyed by model name (parameters p1..p10 and statistics)."""
-    text = resources.files("engagerl").joinpath("data/bestModels100.csv").read_text()
+def parse_results(text: str) -> dict[str, dict[str, float]]:
+    """Rows of a results table of the original (bestModels100.csv, bestModels.csv) by model name.
+
+    Each row: the model number, its parameter vector p1..p10 and its statistics.
+    """
     out: dict[str, dict[str, float]] = {}
     for row in csv.DictReader(text.splitlines()):
         model = MODEL_BY_NUMBER[int(row.pop("model"))]
         out[model.name] = {k: float(v) for k, v in row.items()}
     return out
+
+
+def stored_results() -> dict[str, dict[str, float]]:
+    """Rows of bestModels100.csv keyed by model name (parameters p1..p10 and statistics)."""
+    text = resources.files("engagerl").joinpath("data/bestModels100.csv").read_text()
+    return parse_results(text)
+
+
+def params_from_row(model: str, row: Mapping[str, float]) -> dict[str, float]:
+    """The full parameter dictionary given by a results row's vector p1..p10 (SPEC.md A.3)."""
+    m = get_model(model)
+    params = dict(DEFAULTS)
+    for i, name in enumerate(_PVEC_NAMES[m.number]):
+        if name is not None:
+            params[name] = float(row[f"p{i + 1}"])
+    return params
 
 
 def preset_params(model: str, preset: str = "default") -> dict[str, float]:
@@ -152,11 +170,7 @@ def preset_params(model: str, preset: str = "default") -> dict[str, float]:
         return params
     if preset != "tcds-best":
         raise UsageError(f"unknown preset {preset!r}; valid presets: {', '.join(PRESETS)}")
-    row = stored_results()[m.name]
-    for i, name in enumerate(_PVEC_NAMES[m.number]):
-        if name is not None:
-            params[name] = row[f"p{i + 1}"]
-    return params
+    return params_from_row(m.name, stored_results()[m.name])
 
 
 def parse_kv(text: str | None, valid: dict[str, float] | tuple[str, ...], what: str

@@ -61,3 +61,36 @@ def replay_file(model: str, params: dict[str, float], log: str | Path, out: str 
     write_csv_atomic(out, columns)
     return {"steps": n - 1, "ll_action": float(np.nansum(tr["ll_action"])),
             "ll_param": float(np.nansum(tr["ll_param"]))}
+
+
+def ll_optimal_action(model: str, params: dict[str, float], trace: dict[str, np.ndarray], *,
+                      task: TaskConfig | None = None, agent: AgentOptions | None = None,
+                      floor: float = 1e-100) -> np.ndarray:
+    """Per run, the original's ``ll_action`` statistic of a simulation (bestModels*.csv).
+
+    The original (``BBrobotDecides.m``, ``BBrunTask.m``) sums, over the T + 1 decisions of a
+    run, log max(P(optimal action), floor): the probability the agent gives the task's optimal
+    action, not the one it chose. Each run of ``trace`` (from ``simulate(..., trace=True)``)
+    is replayed through its own decisions and rewards to get the softmax probabilities of every
+    decision. The decision of row t (made after trial t, executed at trial t + 1) is scored
+    against the optimum of trial t, the trial just completed; row 0 against that of trial 1.
+    Returns one value per run.
+    """
+    task = task or TaskConfig()
+    a_star, _ = task.schedule_arrays()
+    acts, thetas, rewards = trace["action"], trace["param"], trace["reward"]
+    runs, rows = acts.shape
+    if rows != a_star.size + 1:
+        raise UsageError(f"trace has {rows} rows; the task has {a_star.size} steps")
+    opt = np.concatenate([a_star[:1], a_star])
+    rows_idx = np.arange(rows)
+    out = np.empty(runs)
+    for i in range(runs):
+        # replay_log wants element t = the decision executed at trial t (element 0 is only
+        # scored); the trace's row t holds the decision made after trial t.
+        a = np.concatenate([acts[i, :1], acts[i, :-1]]).astype(np.int64)
+        th = np.concatenate([thetas[i, :1], thetas[i, :-1]])
+        rp = replay_log(model, params, a, th, rewards[i], task=task, agent=agent)
+        pa = np.stack([rp[f"pa{j}"] for j in range(1, task.n_actions + 1)], axis=1)
+        out[i] = np.sum(np.log(np.maximum(pa[rows_idx, opt], floor)))
+    return out
