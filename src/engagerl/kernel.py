@@ -109,7 +109,7 @@ def vec_layout(A: int, G: int):
     P = kv + A
     L = P + A * A
     Y = L + A * A
-    g = Y + 2 * A + 1
+    g = Y + 3 * A + 1  # Y: the 2A + 1 sigma-point outputs, then the A Kalman gains
     h = g + G
     return q, act, w, s2q, kv, P, L, Y, g, h, h + G
 
@@ -167,7 +167,7 @@ def beta_from_meta(m: float) -> float:
 
 # ---------------------------------------------------------------------------------------
 # KTD-Q (Geist, Pietquin & Fricout 2009), deterministic case; SPEC.md A.2 step 3.
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def ktd_update(vec, kv, P, L, Y, n, a, r, gamma, kappa, var_obs):
     """Sigma-point update of the action values vec[kv:] and their covariance vec[P:]."""
     # Lower Cholesky factor of (n + kappa) P; on failure only the mean point is used.
@@ -191,16 +191,20 @@ def ktd_update(vec, kv, P, L, Y, n, a, r, gamma, kappa, var_obs):
     wj = 1.0 / (2.0 * n + kappa)  # the original's weight (not 1 / (2 (n + kappa)))
     npts = 2 * n + 1 if ok else 1
     # y_j = X_j[a] - gamma max(X_j); X_0 = v, X_j = v + L[:, j], X_{j+n} = v - L[:, j].
-    for j in range(npts):
-        col = (j - 1) % n
-        sign = 0.0 if j == 0 else (1.0 if j <= n else -1.0)
+    xmax = -np.inf
+    for i in range(n):
+        if vec[kv + i] > xmax:
+            xmax = vec[kv + i]
+    vec[Y] = vec[kv + a] - gamma * xmax
+    for j in range(1, npts):
+        col = j - 1 if j <= n else j - 1 - n
+        sign = 1.0 if j <= n else -1.0
         xmax = -np.inf
         for i in range(n):
-            x = vec[kv + i] + sign * vec[L + i * n + col] if j > 0 else vec[kv + i]
+            x = vec[kv + i] + sign * vec[L + i * n + col]
             if x > xmax:
                 xmax = x
-        xa = vec[kv + a] + sign * vec[L + a * n + col] if j > 0 else vec[kv + a]
-        vec[Y + j] = xa - gamma * xmax
+        vec[Y + j] = (vec[kv + a] + sign * vec[L + a * n + col]) - gamma * xmax
     yhat = w0 * vec[Y]
     for j in range(1, npts):
         yhat += wj * vec[Y + j]
@@ -209,18 +213,18 @@ def ktd_update(vec, kv, P, L, Y, n, a, r, gamma, kappa, var_obs):
         pyy += wj * (vec[Y + j] - yhat) ** 2
     innov = r - yhat
     if ok:  # P_vy: X_0 - v = 0, so only the 2n spread points contribute.
-        K = np.empty(n)
+        K = Y + 2 * n + 1
         for i in range(n):
             s = 0.0
             for c in range(n):
                 li = vec[L + i * n + c]
                 s += wj * li * (vec[Y + c + 1] - yhat) - wj * li * (vec[Y + c + 1 + n] - yhat)
-            K[i] = s / pyy
+            vec[K + i] = s / pyy
         for i in range(n):
-            vec[kv + i] += K[i] * innov
+            vec[kv + i] += vec[K + i] * innov
         for i in range(n):
             for c in range(n):
-                vec[P + i * n + c] -= K[i] * K[c] * pyy
+                vec[P + i * n + c] -= vec[K + i] * vec[K + c] * pyy
 
 
 # ---------------------------------------------------------------------------------------
