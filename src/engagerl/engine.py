@@ -37,6 +37,9 @@ class AgentOptions:
     sigma2q_init: float = SIGMA2Q_INIT
     features: tuple[float, ...] = TCDS_FEATURES
     """the state feature vector of the single-state tasks"""
+    sigma_trend: bool = False
+    """meta-learned sigma (models meta, meta-2) from the trend mu (r_short - r_long), as the
+    seed paper's Eq. 8 prints it, instead of the accumulated m1 of the TCDS code"""
 
 
 @dataclass
@@ -92,6 +95,7 @@ def option_vector(model: Model, task: TaskConfig, agent: AgentOptions, kalman: b
     opts[kernel.O_NEED_S2Q] = everything or model.needs_sigma2q
     opts[kernel.O_NEED_M1] = everything or model.needs_m1
     opts[kernel.O_NEED_M2] = everything or model.needs_m2
+    opts[kernel.O_SIGMA_TREND] = agent.sigma_trend
     return opts
 
 

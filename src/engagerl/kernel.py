@@ -65,7 +65,10 @@ O_VALUES, O_BETA, O_SIGMA, O_KALMAN, O_CACLA, O_CONTINUOUS, O_HEADPOSE = range(7
 # computes them all). Besides saving work, this keeps the hot loop away from quantities
 # that decay geometrically into subnormal numbers, on which arithmetic is ~100x slower.
 O_NEED_S2Q, O_NEED_M1, O_NEED_M2 = 7, 8, 9
-N_OPTS = 10
+# Meta sigma from the trend (seed paper's Eq. 8 as printed: sigma = G(mu tau2 Delta r_long) =
+# G(mu (r_short - r_long))) instead of the accumulated m1 of the TCDS code (0, the default).
+O_SIGMA_TREND = 10
+N_OPTS = 11
 
 # Scalars of the learned state (array `sc`), kept between calls of the online agent.
 (C_R_SHORT, C_R_LONG, C_R_HAT, C_M1, C_M2, C_BETA, C_SIGMA, C_V, C_DELTA, C_DELTA_Q, C_E,
@@ -348,6 +351,7 @@ def agent_run(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star,
     need_s2q = opts[O_NEED_S2Q] != 0
     need_m1 = opts[O_NEED_M1] != 0
     need_m2 = opts[O_NEED_M2] != 0
+    sigma_trend = opts[O_SIGMA_TREND] != 0
     eta1 = tv[T_ETA1]
     eta2 = tv[T_ETA2]
     width = tv[T_WIDTH]
@@ -520,7 +524,10 @@ def agent_run(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star,
             sigma = sigmoid_width(sigma_max, -gain * vec[o_s2q + a]) + sigmoid_width(
                 sigma_max, gain * m1)
         else:
-            x = gain * (m1 if sigma_rule == S_META1 else m2)
+            if sigma_trend:  # G(mu tau2 Delta r_long): the trend, not the accumulated level
+                x = gain * mu * (r_short - (r_long if sigma_rule == S_META1 else r_hat))
+            else:
+                x = gain * (m1 if sigma_rule == S_META1 else m2)
             sigma = SIGMA_FLOOR if x > x_sat else sigmoid_width(sigma_max, x)
         sigma = max(sigma, SIGMA_FLOOR)
         # The parameter (Eq. 4): drawn on the grid or Gaussian clipped to the range, or recorded.

@@ -110,7 +110,8 @@ def simulate_headpose(exp: HeadposeExperiment, mu_star: np.ndarray, *, runs: int
     """Runs of the experiment's model on the head-pose task with the given mu* schedule."""
     task = exp.task(mu_star, sigma_n=sigma_n)
     return simulate(exp.model, params if params is not None else exp.params(), runs=runs,
-                    seed=seed, task=task, trace=True, run_ids=run_ids)
+                    seed=seed, task=task, trace=True, run_ids=run_ids,
+                    agent=exp.agent_options())
 
 
 def run_impulses(exp: HeadposeExperiment, durations: Sequence[int], *, runs: int, seed: int,

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from engagerl.engine import AgentOptions
 from engagerl.errors import UsageError
 from engagerl.models import DEFAULTS, check_params, get_model
 from engagerl.task import TaskConfig
@@ -28,6 +29,9 @@ PERSON_SETTINGS: tuple[str, ...] = tuple(
     f.name for f in fields(TaskConfig)
     if f.name not in ("a_star", "mu_star", "schedule", "blocks", "block_length", "reward_source")
 )
+
+
+META_SIGMA_RULES: tuple[str, ...] = ("level", "eq8")
 
 
 def _frozen(m: Mapping[str, Any]) -> Mapping[str, Any]:
@@ -52,6 +56,10 @@ class HeadposeExperiment:
     provenance: str = ""
     """how the settings were chosen: the command that selected them and its score"""
     model: str = "meta"
+    meta_sigma: str = "level"
+    """how the meta-learned sigma reads the reward averages: 'level' (the TCDS code, SPEC.md A.3:
+    sigma = G(g m1), m1 the accumulated mu (r_short - r_long)) or 'eq8' (the seed paper's Eq. 8
+    as printed: sigma = G(g mu tau2 Delta r_long) = G(g mu (r_short - r_long)), the trend)"""
     agent: Mapping[str, float] = field(default_factory=dict)
     person: Mapping[str, Any] = field(default_factory=dict)
     optimal_action: int = 1
@@ -86,6 +94,9 @@ class HeadposeExperiment:
     # -- checks ------------------------------------------------------------------------------
     def validate(self) -> None:
         get_model(self.model)
+        if self.meta_sigma not in META_SIGMA_RULES:
+            raise UsageError(f"meta_sigma={self.meta_sigma!r}; valid: "
+                             f"{', '.join(META_SIGMA_RULES)}")
         bad = [k for k in self.agent if k not in DEFAULTS]
         if bad:
             raise UsageError(f"unknown agent parameter(s) {', '.join(bad)}; valid: "
@@ -114,6 +125,10 @@ class HeadposeExperiment:
     def trials(self) -> int:
         """Length of one impulse run: the warm-up, then the metric window."""
         return self.onset + self.window
+
+    def agent_options(self) -> AgentOptions:
+        """Options of the learners (not per-run parameters) the experiment's runs use."""
+        return AgentOptions(sigma_trend=self.meta_sigma == "eq8")
 
     def params(self) -> dict[str, float]:
         p = dict(DEFAULTS)
