@@ -134,3 +134,69 @@ def test_reproduce_full_under_a_minute(tmp_path):
     assert main(["reproduce", "--out", str(out), "--no-progress"]) == 0
     assert time.perf_counter() - t0 < 60
     _check_outputs(out)
+
+
+def test_search_keeps_meta_learning_active():
+    from engagerl.experiments import calibration as cal
+
+    ratio = cal.find_dimension(cal.SEARCH_SPACE, "agent.tau_ratio")
+    assert ratio.low >= 2.0 and ratio.high <= 100.0
+    names = {d.name for d in cal.SEARCH_SPACE}
+    assert "agent.tau2" not in names and "agent.mu" not in names and "agent.gain" not in names
+    cand = {"agent.tau1": 4.0, "agent.tau_ratio": 10.0, "agent.meta_drive": 2.0,
+            "agent.sigma_drive": 8.0, "agent.gamma": 0.7}
+    p = cal.agent_params(cand)
+    assert p["tau2"] == pytest.approx(40.0)
+    assert p["mu"] * p["tau2"] == pytest.approx(2.0)
+    assert p["gain"] * p["mu"] * p["tau2"] == pytest.approx(8.0)
+    assert p["gamma"] == 0.7
+    base = get_config("spec-first-try")  # tau2 = 5 < tau1 = 10: projected into the space
+    start = cal.candidate_of(base, cal.SEARCH_SPACE)
+    assert start["agent.tau_ratio"] == 2.0
+    exp = cal.apply(base, start)
+    assert exp.params()["tau2"] == pytest.approx(2.0 * exp.params()["tau1"])
+    # every draw of the space keeps tau2 >= 2 tau1
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        draw = {d.name: d.draw(rng) for d in cal.SEARCH_SPACE if d.group == "agent"}
+        q = cal.agent_params(draw)
+        assert q["tau2"] >= 2.0 * q["tau1"] - 1e-9
+
+
+def test_claim_c9h_reads_beta_and_sigma_at_step_changes():
+    from engagerl.experiments.claims import c9h_meta_exploration_headpose
+    from engagerl.experiments.protocols import TRACE_KEYS, StepResult
+
+    period, n = 100, 400
+    mu = step_schedule(period, 4, 5.0, 10.0)
+
+    def result(active: bool) -> StepResult:
+        tr = {k: np.full((3, n + 1), 1.0) for k in TRACE_KEYS}
+        tr["beta"][:] = 2.2
+        tr["sigma"][:] = 0.5
+        tr["engagement"][:] = 9.5
+        if active:
+            for s in range(period, n, period):
+                tr["beta"][:, s + 1: s + 21] = 1.9
+                tr["sigma"][:, s + 1: s + 21] = 2.0
+        return StepResult(mu, tr)
+
+    assert c9h_meta_exploration_headpose(result(True), period).passed
+    off = c9h_meta_exploration_headpose(result(False), period)
+    assert not off.passed and off.shortfall > 0
+
+
+def test_meta_sigma_rule_is_a_named_setting():
+    from engagerl.experiments.protocols import run_steps
+
+    with pytest.raises(Exception, match="meta_sigma"):
+        get_config("spec-first-try").with_changes(meta_sigma="nope")
+    base = get_config("spec-first-try").with_changes(agent={"tau2": 50.0, "gain": 5.0})
+    level = run_steps(base, runs=4, seed=1)
+    eq8 = run_steps(base.with_changes(meta_sigma="eq8"), runs=4, seed=1)
+    # both start at sigma_0 = 1; the level rule then follows m1, the trend rule r_short - r_long
+    assert level.trace["sigma"][:, 0] == pytest.approx(1.0)
+    assert eq8.trace["sigma"][:, 0] == pytest.approx(1.0)
+    assert not np.allclose(level.trace["sigma"], eq8.trace["sigma"])
+    assert base.agent_options().sigma_trend is False
+    assert base.with_changes(meta_sigma="eq8").agent_options().sigma_trend is True

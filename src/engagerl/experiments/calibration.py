@@ -7,10 +7,23 @@ score_means` on the means of the 40 table cells (Tables I-IV x durations 1..10):
 the paper's interquartile range, and a smooth loss outside it. The seeds of the search are not the
 seed the reproduction reports with, so the reported score is measured on runs the fit never saw.
 
-The paper's claims about the head-pose experiments (C4-C8, :mod:`~engagerl.experiments.claims`)
-are checked on every candidate too: a candidate gains ``CLAIM_WEIGHT`` points per claim that
-holds, beside one point per table mean inside the IQR, so that a fit of the tables that loses the
-paper's qualitative findings does not win.
+The paper's claims about the head-pose experiments (C4-C8, and C9h: claim C9 read on the step
+changes of Fig. 3; :mod:`~engagerl.experiments.claims`) are checked on every candidate too: a
+candidate gains ``CLAIM_WEIGHT`` points per claim that holds, beside one point per table mean
+inside the IQR, so that a fit of the tables that loses the paper's qualitative findings does not
+win.
+
+Meta-learning stays on. The agent's meta-learning is searched in coordinates that keep it active
+(:data:`META_COORDINATES`): ``tau1``, the ratio ``tau_ratio = tau2 / tau1`` in [2, 100] (with
+tau2 = 1 the long-term average equals the short-term one and m1 never moves; with tau2 close to
+tau1 they barely differ), ``meta_drive = mu * tau2`` (since r_long and m1 both start at 0,
+``m1 = mu * tau2 * r_long`` exactly, so beta = 2 + meta_drive * r_long) and
+``sigma_drive = gain * mu * tau2`` (sigma = 20 / (1 + 19 exp(sigma_drive * r_long))), each over a
+range where a change of the long-term reward of a few tenths moves beta and sigma visibly. With
+the seed paper's Eq. 8 read literally (``rule.meta_sigma = 'eq8'``: sigma from the trend
+mu (r_short - r_long) rather than from the accumulated m1), ``sigma_drive = gain * mu``
+(sigma = 20 / (1 + 19 exp(sigma_drive * (r_short - r_long)))). The
+final selection prefers validated candidates on which C9h holds (:attr:`Evaluated.meta_active`).
 
 Candidates that share their person and protocol settings are evaluated in one batched call (the
 agent's parameters vary per run), on common random numbers.
@@ -32,6 +45,7 @@ from engagerl.experiments.protocols import run_impulses, run_noise_sweep, run_st
 from engagerl.experiments.settings import HeadposeExperiment
 from engagerl.experiments.tables import METRIC_KEYS, TableScore, score_means
 from engagerl.io import atomic_open, write_csv_atomic
+from engagerl.models import DEFAULTS
 
 CLAIM_WEIGHT = 4
 """points per head-pose claim that holds (a table cell inside the IQR scores 1)"""
@@ -93,16 +107,59 @@ SEARCH_SPACE: tuple[Dimension, ...] = (
     Dimension("agent.gamma", "linear", 0.5, 0.99),
     Dimension("agent.alpha_c", "log", 0.03, 0.9),
     Dimension("agent.alpha_a", "log", 0.02, 2.0),
-    Dimension("agent.tau1", "log", 1.0, 50.0),
-    Dimension("agent.tau2", "log", 1.0, 50.0),
-    Dimension("agent.mu", "log", 0.0005, 1.0),
-    Dimension("agent.gain", "log", 1.0, 200.0),
+    # How the meta-learned sigma reads the reward averages (HeadposeExperiment.meta_sigma).
+    Dimension("rule.meta_sigma", "choice", choices=("level", "eq8"),
+              why="sigma from the accumulated m1 (TCDS code) or from the trend (Eq. 8 as "
+                  "printed in the seed paper)"),
+    # Meta-learning in coordinates that keep it active (META_COORDINATES; module docstring).
+    Dimension("agent.tau1", "log", 1.0, 50.0, why="short-term reward average time constant"),
+    Dimension("agent.tau_ratio", "log", 2.0, 100.0,
+              why="tau2 / tau1: the long-term average must be clearly slower than the short"),
+    Dimension("agent.meta_drive", "log", 0.2, 20.0,
+              why="mu * tau2: beta = 2 + meta_drive * r_long"),
+    Dimension("agent.sigma_drive", "log", 1.0, 100.0,
+              why="gain * mu * tau2: sigma = 20 / (1 + 19 exp(sigma_drive * r_long))"),
     # The protocol (the paper gives neither the onset nor the metric window).
     Dimension("protocol.onset", "choice", choices=(100, 200, 300, 500),
               why="trials of learning before the perturbation"),
     Dimension("protocol.window", "choice", choices=(30, 40, 50, 60, 75, 100),
               why="trials from the perturbation's onset that the metrics read"),
 )
+
+
+META_COORDINATES: tuple[str, ...] = ("tau_ratio", "meta_drive", "sigma_drive")
+"""Search coordinates of the agent that are not parameters themselves; :func:`agent_params`
+turns them into tau2, mu and gain."""
+
+
+def agent_params(cand: Mapping[str, Any], meta_sigma: str | None = None) -> dict[str, float]:
+    """The agent parameters a candidate sets (``agent.*`` keys, meta coordinates resolved).
+
+    ``tau2 = tau1 * tau_ratio``, ``mu = meta_drive / tau2``; ``gain`` is such that
+    ``sigma_drive`` is the factor of the sigma sigmoid's reward signal: ``gain * mu * tau2``
+    (on r_long) for the 'level' rule, ``gain * mu`` (on r_short - r_long) for 'eq8'.
+    ``meta_sigma`` defaults to the candidate's ``rule.meta_sigma``, else 'level'.
+    """
+    rule = meta_sigma or str(cand.get("rule.meta_sigma", "level"))
+    out: dict[str, float] = {}
+    coords: dict[str, float] = {}
+    for key, value in cand.items():
+        group, _, name = key.partition(".")
+        if group != "agent":
+            continue
+        if name in META_COORDINATES:
+            coords[name] = float(value)
+        else:
+            out[name] = float(value)
+    if coords:
+        if set(coords) != set(META_COORDINATES):
+            raise KeyError(f"the meta coordinates come together: {', '.join(META_COORDINATES)}")
+        tau1 = out.get("tau1", DEFAULTS["tau1"])
+        out["tau2"] = tau1 * coords["tau_ratio"]
+        out["mu"] = coords["meta_drive"] / out["tau2"]
+        out["gain"] = (coords["sigma_drive"] / coords["meta_drive"] if rule == "level"
+                       else coords["sigma_drive"] / out["mu"])
+    return out
 
 
 def find_dimension(space: Sequence[Dimension], name: str) -> Dimension:
@@ -115,25 +172,36 @@ def find_dimension(space: Sequence[Dimension], name: str) -> Dimension:
 def apply(base: HeadposeExperiment, cand: Mapping[str, Any], name: str | None = None
           ) -> HeadposeExperiment:
     """The experiment ``base`` with a candidate's settings."""
-    agent: dict[str, float] = {}
+    agent = agent_params(cand, str(cand.get("rule.meta_sigma", base.meta_sigma)))
     person: dict[str, Any] = {}
     protocol: dict[str, Any] = {}
     for key, value in cand.items():
         group, _, setting = key.partition(".")
-        {"agent": agent, "person": person, "protocol": protocol}[group][setting] = value
+        if group != "agent":
+            {"person": person, "protocol": protocol, "rule": protocol}[group][setting] = value
     exp = base.with_changes(agent=agent, person=person, **protocol)
     return exp.with_changes(name=name) if name else exp
 
 
 def candidate_of(exp: HeadposeExperiment, space: Sequence[Dimension]) -> Candidate:
-    """The values the experiment gives to each dimension of the space."""
+    """The values the experiment gives to each dimension of the space.
+
+    Numeric values are clamped to the dimension's range: the start of a search is the base
+    configuration projected into the space (SPEC.md's first try has tau2 < tau1, for example,
+    which the space excludes).
+    """
     out: Candidate = {}
     params = exp.params()
     task = exp.task([exp.mu_base])
+    coords = {"tau_ratio": params["tau2"] / params["tau1"],
+              "meta_drive": params["mu"] * params["tau2"],
+              "sigma_drive": params["gain"] * params["mu"]
+              * (params["tau2"] if exp.meta_sigma == "level" else 1.0)}
     for d in space:
         group, _, setting = d.name.partition(".")
         if group == "agent":
-            out[d.name] = params[setting]
+            x = coords[setting] if setting in coords else params[setting]
+            out[d.name] = float(min(max(x, d.low), d.high))
         elif group == "person":
             out[d.name] = getattr(task, setting)
         else:
@@ -152,6 +220,11 @@ class Evaluated:
     means: dict[str, list[float]]
     score: TableScore
     claims: list[ClaimCheck]
+
+    @property
+    def meta_active(self) -> bool:
+        """Claim C9h holds: beta falls and sigma rises after the step changes of Fig. 3."""
+        return any(c.id == "C9h" and c.passed for c in self.claims)
 
     @property
     def claims_passed(self) -> int:
@@ -177,6 +250,8 @@ class Evaluated:
         r.update(self.score.per_table())
         r.update({c.id: int(c.passed) for c in self.claims})
         r.update({k: (str(v) if isinstance(v, bool) else v) for k, v in self.candidate.items()})
+        r.update({f"agent.{k}": v for k, v in agent_params(self.candidate).items()
+                  if f"agent.{k}" not in r})
         return r
 
 
@@ -190,10 +265,10 @@ def evaluate_group(base: HeadposeExperiment, shared: Mapping[str, Any],
     exp = apply(base, shared)
     n = len(agents)
     defaults = exp.params()
+    resolved = [agent_params(a, exp.meta_sigma) for a in agents]
     params: dict[str, object] = {}
     for name in defaults:
-        key = f"agent.{name}"
-        values = np.array([float(a.get(key, defaults[name])) for a in agents])
+        values = np.array([float(a.get(name, defaults[name])) for a in resolved])
         params[name] = np.repeat(values, runs)
     run_ids = np.tile(np.arange(runs, dtype=np.uint64), n)
     total = n * runs
@@ -230,13 +305,17 @@ class CalibrationResult:
 
     @property
     def best(self) -> Evaluated:
-        """The best validated candidate (else the best refined one, else the best drawn)."""
+        """The best validated candidate (else the best refined one, else the best drawn).
+
+        Within a stage, candidates whose meta-learning visibly acts (:attr:`Evaluated.
+        meta_active`) come first; the others only when none of the stage's does.
+        """
         for stage in ("validate", "refine"):
             pool = [e for e in self.evaluated if e.stage == stage or
                     (stage == "refine" and e.stage.startswith("gen"))]
             if pool:
-                return min(pool, key=Evaluated.key)
-        return min(self.evaluated, key=Evaluated.key)
+                return min(pool, key=lambda e: (not e.meta_active, *e.key()))
+        return min(self.evaluated, key=lambda e: (not e.meta_active, *e.key()))
 
     def best_experiment(self, name: str = "calibrated") -> HeadposeExperiment:
         return apply(self.base, self.best.candidate, name=name)
@@ -339,7 +418,8 @@ def write_calibration(result: CalibrationResult, directory: Path) -> dict[str, P
                   "loss": best.score.loss, "distance": best.score.distance,
                   "per_table": best.score.per_table(),
                   "claims": {c.id: c.passed for c in best.claims},
-                  "points": best.points, "objective": best.objective},
+                  "points": best.points, "objective": best.objective,
+                  "meta_active": best.meta_active},
         "runs": best.runs, "seed": best.seed, "stage": best.stage,
         "candidate": best.candidate,
         "means": best.means,
@@ -354,10 +434,10 @@ def write_calibration(result: CalibrationResult, directory: Path) -> dict[str, P
 
 def python_snippet(exp: HeadposeExperiment, candidate: Mapping[str, Any]) -> str:
     """The candidate as keyword arguments of :class:`HeadposeExperiment` (for configs.py)."""
-    agent = {k.split(".", 1)[1]: v for k, v in candidate.items() if k.startswith("agent.")}
+    agent = agent_params(candidate, str(candidate.get("rule.meta_sigma", exp.meta_sigma)))
     person = {k.split(".", 1)[1]: v for k, v in candidate.items() if k.startswith("person.")}
     protocol = {k.split(".", 1)[1]: v for k, v in candidate.items()
-                if k.startswith("protocol.")}
+                if k.startswith(("protocol.", "rule."))}
 
     def fmt(d: Mapping[str, Any]) -> str:
         return "{" + ", ".join(f"{k!r}: {_round(v)!r}" for k, v in d.items()) + "}"

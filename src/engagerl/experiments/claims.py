@@ -1,4 +1,4 @@
-"""The seed paper's claims (C1-C9), each checked on the reproduction's runs.
+"""The seed paper's claims (C1-C9; C9h is C9 on the head-pose agent), checked on the runs.
 
 Each check states its criterion in ``criterion`` and the figure it measured in ``measured``.
 The criteria turn the paper's words into numbers; where the words are vague ("about 15 trials",
@@ -29,6 +29,8 @@ PARAM_BACK = 2.5  # ... and the parameter within half the perturbation's size of
 KNEE = 2.0  # robust up to sigma_n = 2
 KNEE_RATIO = 0.5  # slope below the knee at most half the slope above it
 META_WINDOW = 100  # C9: steps before / after each block change
+META_WINDOW_HP = 20  # C9h: trials before / after each step change of Fig. 3
+SIGMA_RISE = 1.1  # C9h: sigma "rises": its mean after the change at least 10 % above before
 
 
 @dataclass(frozen=True)
@@ -215,26 +217,51 @@ def c9_meta_exploration(tcds: TcdsResult) -> ClaimCheck:
                   "; ".join(rows), ok)
 
 
+def c9h_meta_exploration_headpose(step: StepResult, period: int) -> ClaimCheck:
+    """C9 read on the head-pose agent: the step changes of Fig. 3 (mu* 5 -> 10 -> 5 ...)."""
+    st = step.stats.mean
+    n = st["beta"].shape[0] - 1
+    W = min(META_WINDOW_HP, period)
+    ok, rows, short = True, [], 0.0
+    for s in range(period, n, period):
+        before, after = slice(s - W + 1, s + 1), slice(s + 1, min(s + W, n) + 1)
+        de = st["engagement"][after].min() - st["engagement"][before].mean()
+        b0, b1 = float(st["beta"][before].mean()), float(st["beta"][after].mean())
+        s0, s1 = float(st["sigma"][before].mean()), float(st["sigma"][after].mean())
+        ok = ok and b1 < b0 and s1 >= SIGMA_RISE * s0
+        short += (_short((b1 - b0) / max(abs(b0), 1e-3) + 0.01)
+                  + _short((SIGMA_RISE * s0 - s1) / max(s0, 0.1)))
+        rows.append(f"trial {s}: e {de:+.2f}, beta {b0:.3f}->{b1:.3f}, "
+                    f"sigma {s0:.3f}->{s1:.3f}")
+    return _check("C9h", f"at every step change of Fig. 3 (engagement drops), the head-pose "
+                         f"agent's mean beta over the next {W} trials is lower than over the {W} "
+                         f"before and its mean sigma at least {SIGMA_RISE:g} x higher",
+                  "; ".join(rows), ok, short)
+
+
 def headpose_claims(step: StepResult, impulses: Mapping[int, ImpulseResult],
                     sweep: Mapping[float, ImpulseResult], exp: HeadposeExperiment,
                     fig2: StepResult | None = None) -> list[ClaimCheck]:
-    """C4-C8: the claims about the head-pose experiments (those a calibration can move)."""
+    """C4-C8 and C9h: the claims about the head-pose experiments (those a calibration moves)."""
     return [
         c4_step_change(step, fig2, exp.step_period),
         c5_one_trial(impulses, exp),
         c6_grow_with_duration(impulses),
         c7_returns(impulses, step, exp),
         c8_noise(sweep),
+        c9h_meta_exploration_headpose(step, exp.step_period),
     ]
 
 
 def check_all(tcds: TcdsResult, fig2: StepResult, step: StepResult,
               impulses: Mapping[int, ImpulseResult], sweep: Mapping[float, ImpulseResult],
               exp: HeadposeExperiment) -> list[ClaimCheck]:
+    hp = headpose_claims(step, impulses, sweep, exp, fig2)
     return [
         c1_meta_best(tcds),
         c2_fixed_below_6(tcds),
         c3_kalman_decline(tcds),
-        *headpose_claims(step, impulses, sweep, exp, fig2),
+        *hp[:-1],
         c9_meta_exploration(tcds),
+        hp[-1],
     ]

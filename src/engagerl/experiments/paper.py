@@ -118,4 +118,6 @@ CLAIMS: dict[str, str] = {
     "C8": "deviations grow with the measurement noise, with robust behaviour up to "
           "sigma_n = 2 (Section III.B, Fig. 6)",
     "C9": "when engagement drops, beta drops and sigma rises (Section III.A, Fig. 1)",
+    "C9h": "C9 on the head-pose agent: after a step change of mu* (engagement drops) beta "
+           "drops and sigma rises (Section III.A's mechanism, read on Fig. 3's protocol)",
 }

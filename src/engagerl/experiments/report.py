@@ -47,6 +47,8 @@ def _settings_rows(exp: HeadposeExperiment) -> list[str]:
         name = f"person.{k}"
         rows.append(f"| `{name}` | {getattr(task, k)!s} | "
                     f"{'calibration' if name in fitted else 'fixed'} |")
+    rows.append(f"| `meta_sigma` | {exp.meta_sigma} | "
+                f"{'calibration' if 'meta_sigma' in fitted else 'fixed'} |")
     for k in ("gamma", "alpha_c", "alpha_a", "alpha_q", "tau1", "tau2", "mu", "gain"):
         name = f"agent.{k}"
         rows.append(f"| `{name}` | {params[k]:.4g} | "
@@ -95,7 +97,9 @@ def render(inp: ReportInputs) -> str:
             "Settings fitted: " + ", ".join(f"`{k}`" for k in exp.fitted) + ".", "",
             "Fitted against: the means of the 40 cells of Tables I-IV (4 metrics x durations "
             "1..10), scored by how many lie inside the paper's interquartile range and by a "
-            "loss that measures how far the others lie outside it.", "",
+            "loss that measures how far the others lie outside it, plus points for each "
+            "head-pose claim that holds (the search and its constraints: "
+            "`docs/reproduction.md`, Calibration).", "",
             f"How: {exp.provenance}", "",
             f"In this reproduction (seed {inp.seed}, runs the calibration did not see): "
             f"{score.hits}/{score.cells} means inside the paper's IQR "
