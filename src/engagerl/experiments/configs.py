@@ -1,7 +1,8 @@
 """Named configurations of the head-pose experiments.
 
 ``spec-first-try`` is the starting point of SPEC.md B; ``calibrated`` is what
-``engagerl calibrate`` selected (see its docstring for the command and the score).
+``engagerl calibrate`` selected (the comments give the command, its seed and its score);
+``calibrated-meta-off`` is the former fit, whose tau2 = 1 switched the meta-learning off.
 """
 
 from __future__ import annotations
@@ -24,30 +25,65 @@ SPEC_FIRST_TRY = HeadposeExperiment(
     window=100,
 )
 
-# Selected by:
-#   engagerl calibrate --seed 4000
-# with the defaults of that command (--samples 200 --agents 8 --runs 50 --generations 40
-# --children 16 --elite 6 --refine-runs 150 --validate 8 --validate-runs 400), starting from
-# spec-first-try. Score of the selected candidate in the calibration's validation stage (400
-# runs, seed 4002): 26/40 table means inside the paper's IQR (Table I 9/10, II 10/10, III 1/10,
-# IV 6/10), normalised distance 0.708; of the head-pose claims C5, C6 and C8 hold, C4 and C7 fail.
-# The same command with --seed 1000 ended in another basin (grid sampling, w = 0.82): 15/40 with
-# C5-C8 holding. Values below are the candidate's, unrounded (best.json of that run).
+# Selected by (one core, NUMBA_NUM_THREADS=1, 19 min 45 s wall on the project's 2-core machine):
+#   engagerl calibrate --seed 7000 --samples 600 --agents 8 --runs 50 --generations 60 \
+#       --children 32 --elite 8 --refine-runs 150 --validate 12 --validate-runs 400
+# starting from spec-first-try, in the search space of calibration.SEARCH_SPACE, which keeps the
+# meta-learning active (tau2 / tau1 in [2, 100]; mu and gain through meta_drive = mu tau2 and
+# sigma_drive, each over a range that moves beta and sigma) and searches the sigma rule
+# (meta_sigma: the TCDS code's accumulated m1, or the seed paper's Eq. 8 as printed, the trend).
+# Score of the selected candidate in the calibration's validation stage (400 runs, seed 7002):
+# 30/40 table means inside the paper's IQR (Table I 10/10, II 10/10, III 9/10, IV 1/10),
+# normalised distance 1.448; head-pose claims C5, C6, C7, C8 and C9h hold, C4 fails.
+# The search coordinates of that run's best.json: tau_ratio 13.0672705143574, meta_drive
+# 0.6256135025423469, sigma_drive 6.497712154523837; the values below are the parameters they
+# resolve to (calibration.agent_params), unrounded.
 CALIBRATED = HeadposeExperiment(
     name="calibrated",
     description="SPEC.md B's choices with the open settings fitted to Tables I-IV and claims "
-                "C4-C8 by `engagerl calibrate --seed 4000`. Note tau2 = 1: the long-term reward "
-                "average then equals the short-term one, m1 stays 0, and the agent explores with "
-                "the constant sigma = 1 (beta = 2): the fit found the tables best matched without "
-                "active exploration.",
+                "C4-C8, C9h by `engagerl calibrate --seed 7000` (budget in configs.py), with the "
+                "meta-learning kept active (tau2 / tau1 = 13.1) and sigma read from the trend "
+                "of the reward averages as in the seed paper's Eq. 8 (meta_sigma = 'eq8').",
+    fitted=("person.width", "person.hp_width", "person.hp_k", "person.hp_noise_correction",
+            "person.hp_msd_reference", "person.sampling", "meta_sigma", "agent.gamma",
+            "agent.alpha_c", "agent.alpha_a", "agent.tau1", "agent.tau2", "agent.mu",
+            "agent.gain", "protocol.onset", "protocol.window"),
+    provenance="`engagerl calibrate --seed 7000 --samples 600 --agents 8 --runs 50 "
+               "--generations 60 --children 32 --elite 8 --refine-runs 150 --validate 12 "
+               "--validate-runs 400` (19.7 min on one core; 6741 candidates); the selected "
+               "candidate scored 30/40 means inside the paper's IQR and held claims C5, C6, C7, "
+               "C8 and C9h (of C4-C8, C9h) in that validation (400 runs, seed 7002).",
+    meta_sigma="eq8",
+    agent={"gamma": 0.5, "alpha_c": 0.7703139572416998, "alpha_a": 0.448064317614641,
+           "alpha_q": 0.4, "tau1": 1.9471851027656872, "tau2": 25.44439447936605,
+           "mu": 0.024587478513182295, "gain": 264.2691543600196},
+    person={"width": 1.7914638507162084, "hp_width": 2.6545118857704364,
+            "hp_k": 1.1624201852235458, "hp_noise_correction": True, "hp_msd_reference": "mean",
+            "sampling": "continuous", "n_actions": 1, "sigma_n": 1.0, "hp_n_obs": 5},
+    onset=300,
+    window=100,
+)
+
+# The previous fit, kept for comparison and labelled: `engagerl calibrate --seed 4000` with
+# that revision's defaults (--samples 200 --agents 8 --runs 50 --generations 40 --children 16
+# --elite 6 --refine-runs 150 --validate 8 --validate-runs 400) in the former search space,
+# where tau2 could fall to 1. It chose tau2 = 1: the long-term reward average then equals the
+# short-term one, m1 stays 0, beta = 2 and sigma = 1 throughout: meta-learning off. Its
+# validation (400 runs, seed 4002): 26/40 table means inside the IQR, claims C5, C6, C8. That
+# command no longer reproduces it (the search space changed); the values are that run's.
+CALIBRATED_META_OFF = HeadposeExperiment(
+    name="calibrated-meta-off",
+    description="The former fit (`engagerl calibrate --seed 4000`, former search space), "
+                "kept for comparison: tau2 = 1 switches the meta-learning off (m1 stays 0, "
+                "beta = 2, sigma = 1 throughout), so this is not the paper's algorithm at work.",
     fitted=("person.width", "person.hp_width", "person.hp_k", "person.hp_noise_correction",
             "person.hp_msd_reference", "person.sampling", "agent.gamma", "agent.alpha_c",
             "agent.alpha_a", "agent.tau1", "agent.tau2", "agent.mu", "agent.gain",
             "protocol.onset", "protocol.window"),
-    provenance="`engagerl calibrate --seed 4000` (defaults otherwise: 200 x 8 random candidates "
-               "at 50 runs, 40 generations of 6 lineages at 150 runs, the 8 best validated at 400 "
-               "runs); the selected candidate scored 26/40 means inside the paper's IQR and held "
-               "claims C5, C6, C8 (of C4-C8) in that validation (seed 4002).",
+    provenance="`engagerl calibrate --seed 4000` of the former revision (search space with "
+               "tau2 in [1, 50]; 200 x 8 random candidates at 50 runs, 40 generations of 6 "
+               "lineages at 150 runs, 8 validated at 400 runs): 26/40 means inside the paper's "
+               "IQR, claims C5, C6, C8 in that validation (seed 4002). Meta-learning off.",
     agent={"gamma": 0.7701022059677257, "alpha_c": 0.8562593996187864,
            "alpha_a": 1.3982452962232075, "alpha_q": 0.4, "tau1": 2.775124127249621,
            "tau2": 1.0, "mu": 0.019242430682086812, "gain": 171.13551043070203},
@@ -58,33 +94,8 @@ CALIBRATED = HeadposeExperiment(
     window=60,
 )
 
-# The lineage of `engagerl calibrate --seed 1000` (same defaults) whose best candidate held all
-# five head-pose claims C4-C8 in the validation stage (400 runs, seed 1002), with 10/40 table
-# means inside the paper's IQR (only Table II): the person tolerates a 5-unit error (w = 3.6),
-# so perturbations barely lower engagement. Kept to show the trade-off between the tables and
-# the claims; the run's overall best (23/40, C5 and C6) is close to `calibrated`.
-CALIBRATED_CLAIMS = HeadposeExperiment(
-    name="calibrated-claims",
-    description="The candidate of `engagerl calibrate --seed 1000` that held every head-pose "
-                "claim (C4-C8) but placed only 10/40 table means inside the paper's IQR: a "
-                "tolerant person (w = 3.6) whose engagement perturbations barely lower. As in "
-                "`calibrated`, tau2 = 1 leaves sigma = 1 throughout.",
-    fitted=CALIBRATED.fitted,
-    provenance="`engagerl calibrate --seed 1000` (defaults otherwise); of the 8 candidates "
-               "validated at 400 runs (seed 1002), the one that held C4-C8, with 10/40 means "
-               "inside the paper's IQR (the run's best by points: 23/40 with C5, C6).",
-    agent={"gamma": 0.7078507717388764, "alpha_c": 0.06352589694395831,
-           "alpha_a": 1.5925835434962168, "alpha_q": 0.4, "tau1": 12.760097480509902,
-           "tau2": 1.0, "mu": 0.0005722214594472026, "gain": 1.0436045209511178},
-    person={"width": 3.6259572036076517, "hp_width": 4.178115306593979,
-            "hp_k": 0.6164526983574796, "hp_noise_correction": False, "hp_msd_reference": "mean",
-            "sampling": "continuous", "n_actions": 1, "sigma_n": 1.0, "hp_n_obs": 5},
-    onset=200,
-    window=30,
-)
-
 CONFIGS: dict[str, HeadposeExperiment] = {
-    c.name: c for c in (CALIBRATED, CALIBRATED_CLAIMS, SPEC_FIRST_TRY)}
+    c.name: c for c in (CALIBRATED, CALIBRATED_META_OFF, SPEC_FIRST_TRY)}
 DEFAULT_CONFIG = "calibrated"
 
 
