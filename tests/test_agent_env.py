@@ -9,7 +9,7 @@ from gymnasium.utils.env_checker import check_env
 
 import engagerl.envs  # noqa: F401  (registers engagerl/TCDS-v0)
 from engagerl.agent import OnlineAgent
-from engagerl.engine import simulate
+from engagerl.engine import AgentOptions, simulate
 from engagerl.errors import UsageError
 from engagerl.models import preset_params
 from engagerl.task import TaskConfig
@@ -45,6 +45,23 @@ def test_online_agent_in_env_equals_batched_run(model):
     # same seed, same rollout
     es2 = _episode(env, OnlineAgent(model, preset="tcds-best", seed=5), seed=0)
     np.testing.assert_array_equal(es, es2)
+
+
+def test_online_agent_sigma_trend_equals_batched_run():
+    # The seed paper's Eq. 8 sigma rule, in the robot's loop and in the batch.
+    task = TaskConfig(blocks=2, block_length=300)
+    env = gym.make("engagerl/TCDS-v0", task=task)
+    es = _episode(env, OnlineAgent("meta", preset="tcds-best", seed=3, sigma_trend=True), 0)
+    batch = simulate("meta", preset_params("meta", "tcds-best"), runs=1, seed=3, task=task,
+                     trace=True, agent=AgentOptions(sigma_trend=True))
+    assert batch.trace is not None
+    np.testing.assert_array_equal(es, batch.trace["engagement"][0])
+    plain = simulate("meta", preset_params("meta", "tcds-best"), runs=1, seed=3, task=task,
+                     trace=True)
+    assert plain.trace is not None
+    assert not np.array_equal(plain.trace["sigma"][0], batch.trace["sigma"][0])
+    with pytest.raises(UsageError, match="meta and meta-2 only"):
+        OnlineAgent("kalman-ql", sigma_trend=True)
 
 
 def test_online_agent_api():

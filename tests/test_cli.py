@@ -44,6 +44,7 @@ def test_run_json_and_csv(capsys, tmp_path):
     (["run", "--model", "meta", "--params", "gamma=inf"], "finite"),
     (["run", "--model", "meta", "--task", "blox=3"], "valid"),
     (["run", "--model", "meta", "--runs", "0"], "runs"),
+    (["run", "--model", "fixed", "--sigma-trend"], "meta and meta-2 only"),
     (["replay", "--model", "meta", "--log", "missing.csv", "--out", "x.csv"], "does not exist"),
 ])
 def test_user_errors_are_one_line(capsys, argv, msg):

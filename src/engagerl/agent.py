@@ -47,7 +47,8 @@ class OnlineAgent:
                  preset: str = "default", seed: int = 0, n_actions: int = 6,
                  n_features: int | None = None, sampling: str = "grid",
                  param_min: float = -100.0, param_max: float = 100.0, grid_step: float = 5.0,
-                 cacla: bool = False, sigma2q_init: float = SIGMA2Q_INIT) -> None:
+                 cacla: bool = False, sigma2q_init: float = SIGMA2Q_INIT,
+                 sigma_trend: bool = False) -> None:
         self.model = get_model(model)
         full = preset_params(self.model.name, preset)
         for k, v in (params or {}).items():
@@ -66,7 +67,8 @@ class OnlineAgent:
                                   else (1.0,) * self.n_features)
         self.seed = seed
         self.sigma2q_init = float(sigma2q_init)
-        self._opts = option_vector(self.model, self.task, AgentOptions(cacla=cacla))
+        self._opts = option_vector(self.model, self.task,
+                                   AgentOptions(cacla=cacla, sigma_trend=sigma_trend))
         self._p = param_matrix(full, 1)[0]
         self._tv = self.task.vector()
         self._sched = self.task.schedule_arrays()

@@ -40,6 +40,9 @@ def _model_args(p: argparse.ArgumentParser) -> None:
                         "schedule=6:-50/2:50")
     p.add_argument("--cacla", action="store_true",
                    help="actor learns only on delta > 0 (CACLA) instead of every delta")
+    p.add_argument("--sigma-trend", action="store_true",
+                   help="models meta, meta-2: sigma from the reward trend mu (r_short - r_long), "
+                        "the seed paper's Eq. 8 as printed, instead of the TCDS code's m1")
 
 
 def resolve(args: argparse.Namespace):
@@ -55,7 +58,8 @@ def resolve(args: argparse.Namespace):
     check_params(params)
     task = TaskConfig().with_overrides(parse_kv(args.task, tuple(task_setting_names()),
                                                 "task setting"))
-    return model.name, params, task, AgentOptions(cacla=args.cacla)
+    return model.name, params, task, AgentOptions(cacla=args.cacla,
+                                                  sigma_trend=args.sigma_trend)
 
 
 def cmd_run(args: argparse.Namespace) -> int:

@@ -10,7 +10,7 @@ import numpy as np
 
 from engagerl import kernel
 from engagerl.errors import UsageError
-from engagerl.models import N_PARAMS, Model, get_model, param_matrix
+from engagerl.models import N_PARAMS, S_META1, S_META2, Model, get_model, param_matrix
 from engagerl.task import TaskConfig
 
 TCDS_FEATURES: tuple[float, ...] = (0.0, 1.0, 1.0, 0.0, 0.0)
@@ -83,6 +83,9 @@ def sparse_features(features: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
 
 def option_vector(model: Model, task: TaskConfig, agent: AgentOptions, kalman: bool | None = None
                   ) -> np.ndarray:
+    if agent.sigma_trend and model.sigma_rule not in (S_META1, S_META2):
+        raise UsageError(f"the sigma-trend rule applies to the models meta and meta-2 only; "
+                         f"{model.name}'s sigma does not come from the meta-learning")
     opts = np.zeros(kernel.N_OPTS, dtype=np.int64)
     opts[kernel.O_VALUES] = model.values_rule
     opts[kernel.O_BETA] = model.beta_rule
