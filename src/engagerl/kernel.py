@@ -328,7 +328,7 @@ def agent_run(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star,
     * ``same_state``: the next state is always the decision's state (s = s', one-state
       tasks such as TCDS). The outputs computed for the decision (Q, ACT, V) then serve the
       next step's updates, and after learning only the learned action's rows and V are
-      recomputed: the same numbers as the general path, with a fifth of the dot products.
+      recomputed: the same numbers as the general path, with 3 of its 23 dot products (A = 6).
     State lives in W, vec, sc (and the person's stream in hrng), so calls can be chained.
     """
     A = W.shape[0] // 2

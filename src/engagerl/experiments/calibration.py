@@ -162,6 +162,14 @@ def agent_params(cand: Mapping[str, Any], meta_sigma: str | None = None) -> dict
     return out
 
 
+def meta_coordinates(params: Mapping[str, float], meta_sigma: str) -> dict[str, float]:
+    """The inverse of :func:`agent_params`: the meta coordinates of tau1, tau2, mu and gain."""
+    return {"tau_ratio": params["tau2"] / params["tau1"],
+            "meta_drive": params["mu"] * params["tau2"],
+            "sigma_drive": params["gain"] * params["mu"]
+            * (params["tau2"] if meta_sigma == "level" else 1.0)}
+
+
 def find_dimension(space: Sequence[Dimension], name: str) -> Dimension:
     for d in space:
         if d.name == name:
@@ -193,10 +201,7 @@ def candidate_of(exp: HeadposeExperiment, space: Sequence[Dimension]) -> Candida
     out: Candidate = {}
     params = exp.params()
     task = exp.task([exp.mu_base])
-    coords = {"tau_ratio": params["tau2"] / params["tau1"],
-              "meta_drive": params["mu"] * params["tau2"],
-              "sigma_drive": params["gain"] * params["mu"]
-              * (params["tau2"] if exp.meta_sigma == "level" else 1.0)}
+    coords = meta_coordinates(params, exp.meta_sigma)
     for d in space:
         group, _, setting = d.name.partition(".")
         if group == "agent":
@@ -225,6 +230,10 @@ class Evaluated:
     def meta_active(self) -> bool:
         """Claim C9h holds: beta falls and sigma rises after the step changes of Fig. 3."""
         return any(c.id == "C9h" and c.passed for c in self.claims)
+
+    def selection_key(self) -> tuple[bool, float, float]:
+        """Candidates whose meta-learning visibly acts first, then by :meth:`key`."""
+        return (not self.meta_active, *self.key())
 
     @property
     def claims_passed(self) -> int:
@@ -314,8 +323,8 @@ class CalibrationResult:
             pool = [e for e in self.evaluated if e.stage == stage or
                     (stage == "refine" and e.stage.startswith("gen"))]
             if pool:
-                return min(pool, key=lambda e: (not e.meta_active, *e.key()))
-        return min(self.evaluated, key=lambda e: (not e.meta_active, *e.key()))
+                return min(pool, key=Evaluated.selection_key)
+        return min(self.evaluated, key=Evaluated.selection_key)
 
     def best_experiment(self, name: str = "calibrated") -> HeadposeExperiment:
         return apply(self.base, self.best.candidate, name=name)

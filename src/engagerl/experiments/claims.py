@@ -199,16 +199,25 @@ def c8_noise(sweep: Mapping[float, ImpulseResult]) -> ClaimCheck:
                   "; ".join(parts), grow and robust, short if below.sum() >= 2 else 1.0)
 
 
+def _around_change(st: Mapping[str, np.ndarray], s: int, W: int
+                   ) -> tuple[float, float, float, float, float]:
+    """Around a change after step s of mean curves ``st``: (lowest engagement over the W steps
+    after minus the mean over the W up to s, mean beta before, after, mean sigma before, after).
+    """
+    n = st["beta"].shape[0] - 1
+    before, after = slice(s - W + 1, s + 1), slice(s + 1, min(s + W, n) + 1)
+    de = float(st["engagement"][after].min() - st["engagement"][before].mean())
+    return (de, float(st["beta"][before].mean()), float(st["beta"][after].mean()),
+            float(st["sigma"][before].mean()), float(st["sigma"][after].mean()))
+
+
 def c9_meta_exploration(tcds: TcdsResult) -> ClaimCheck:
     st = tcds.stats["meta"].mean
     L, W = tcds.task.block_length, min(META_WINDOW, tcds.task.block_length)
     ok, rows = True, []
     for b in range(1, tcds.task.blocks):
         s = b * L
-        before, after = slice(s - W + 1, s + 1), slice(s + 1, s + W + 1)
-        de = st["engagement"][after].min() - st["engagement"][before].mean()
-        b0, b1 = st["beta"][before].mean(), st["beta"][after].mean()
-        s0, s1 = st["sigma"][before].mean(), st["sigma"][after].mean()
+        de, b0, b1, s0, s1 = _around_change(st, s, W)
         ok = ok and b1 < b0 and s1 > s0
         rows.append(f"step {s}: e {de:+.2f}, beta {b0:.2f}->{b1:.2f}, sigma {s0:.2f}->{s1:.2f}")
     return _check("C9", f"at every block change of Fig. 1 (engagement drops), meta's mean beta "
@@ -224,10 +233,7 @@ def c9h_meta_exploration_headpose(step: StepResult, period: int) -> ClaimCheck:
     W = min(META_WINDOW_HP, period)
     ok, rows, short = True, [], 0.0
     for s in range(period, n, period):
-        before, after = slice(s - W + 1, s + 1), slice(s + 1, min(s + W, n) + 1)
-        de = st["engagement"][after].min() - st["engagement"][before].mean()
-        b0, b1 = float(st["beta"][before].mean()), float(st["beta"][after].mean())
-        s0, s1 = float(st["sigma"][before].mean()), float(st["sigma"][after].mean())
+        de, b0, b1, s0, s1 = _around_change(st, s, W)
         ok = ok and b1 < b0 and s1 >= SIGMA_RISE * s0
         short += (_short((b1 - b0) / max(abs(b0), 1e-3) + 0.01)
                   + _short((SIGMA_RISE * s0 - s1) / max(s0, 0.1)))
