@@ -9,15 +9,19 @@ one-line message on stderr and exit status 2.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import json
+import os
+import signal
 import sys
+import threading
 from collections.abc import Callable, Sequence
 
 import numpy as np
 
 from engagerl import __version__
-from engagerl.errors import UsageError
+from engagerl.errors import Terminated, UsageError, os_error_line
 
 Handler = Callable[[argparse.Namespace], int]
 
@@ -153,6 +157,10 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _on_sigterm(signum: int, frame: object) -> None:
+    raise Terminated()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -160,6 +168,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if handler is None:
         parser.print_help()
         return 2
+    # SIGTERM unwinds like Ctrl-C (workers stopped, temporary files removed), then exit 143.
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         return handler(args)
     except UsageError as exc:
@@ -169,9 +181,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"engagerl {args.command}: error: this command needs the optional package "
               f"{exc.name!r}; install it with: pip install 'engagerl[all]'", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        # The reader went away (`engagerl analyze DIR | head`): stop quietly, as `cat` does.
+        with contextlib.suppress(OSError):
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+        return 141
+    except OSError as exc:
+        print(f"engagerl {args.command}: error: {os_error_line(exc)}", file=sys.stderr)
+        return 2
+    except Terminated:
+        print(f"engagerl {args.command}: terminated", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print(f"engagerl {args.command}: interrupted", file=sys.stderr)
         return 130
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":  # pragma: no cover
