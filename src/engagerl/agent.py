@@ -9,12 +9,22 @@ recorded interaction replayed through :func:`engagerl.engine.replay_log` gives t
 internal values. Learners are linear in the state features: pass ``features`` to
 :meth:`act` / ``next_features`` to :meth:`learn` for multi-state tasks (default: the
 single state of the TCDS task).
+
+Everything the agent has learned, and where its random stream stands, is in
+:meth:`OnlineAgent.state` (a JSON-ready dict); :meth:`OnlineAgent.save` writes it durably and
+:meth:`OnlineAgent.load` continues exactly where the saved agent stopped (same decisions, bit
+for bit). The file format is described in ``docs/robot.md`` ("State files").
 """
 
 from __future__ import annotations
 
+import json
+import math
+import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -27,9 +37,24 @@ from engagerl.engine import (
     sparse_features,
 )
 from engagerl.errors import UsageError
+from engagerl.io import atomic_path
 from engagerl.models import check_params, get_model, param_matrix, preset_params, to_float
-from engagerl.rng import new_state
+from engagerl.rng import GOLDEN, new_state
 from engagerl.task import TaskConfig
+
+STATE_FORMAT = "engagerl-agent-state"
+"""The ``format`` name of a state file (and of :meth:`OnlineAgent.state`)."""
+STATE_VERSION = 1
+"""The state layout this code writes and reads; any other version is refused."""
+# Names of the learned scalars, in the order of the kernel's array (the C_* constants), so a
+# scalar added to the kernel is saved without listing it here.
+SCALAR_NAMES: tuple[str, ...] = tuple(
+    name[2:].lower() for name, _ in sorted(
+        ((n, v) for n, v in vars(kernel).items()
+         if n.startswith("C_") and isinstance(v, int) and 0 <= v < kernel.N_SCALARS),
+        key=lambda item: item[1]))
+assert len(SCALAR_NAMES) == kernel.N_SCALARS
+_GOLDEN_INV = pow(int(GOLDEN), -1, 2**64)  # the stream counter from a stream word
 
 
 @dataclass(frozen=True)
@@ -67,6 +92,9 @@ class OnlineAgent:
                                   else (1.0,) * self.n_features)
         self.seed = seed
         self.sigma2q_init = float(sigma2q_init)
+        self.cacla = bool(cacla)
+        self.sigma_trend = bool(sigma_trend)
+        self._n_features_arg = None if n_features is None else self.n_features
         self._opts = option_vector(self.model, self.task,
                                    AgentOptions(cacla=cacla, sigma_trend=sigma_trend))
         self._p = param_matrix(full, 1)[0]
@@ -88,6 +116,8 @@ class OnlineAgent:
         self._hrng = streams
         self._key = streams[0]
         self._state: tuple[np.ndarray, np.ndarray] | None = None
+        self.decision: Decision | None = None
+        """the decision the last :meth:`act` / :meth:`learn` returned (being executed)"""
         self.steps = 0
 
     def _features(self, features: Sequence[float] | None) -> tuple[np.ndarray, np.ndarray]:
@@ -104,6 +134,10 @@ class OnlineAgent:
             self._no_trace, 0, self._no_rp)
         self._key = np.uint64(key)  # a Python int would type as int64 on the next call
         self._state = sn
+        self.decision = self._pending()
+        return self.decision
+
+    def _pending(self) -> Decision:
         return Decision(int(self._sc[kernel.C_A]) + 1, float(self._sc[kernel.C_THETA]))
 
     def act(self, features: Sequence[float] | None = None) -> Decision:
@@ -152,3 +186,230 @@ class OnlineAgent:
     @property
     def meta(self) -> float:
         return float(self._sc[kernel.C_M1])
+
+    @property
+    def step(self) -> int:
+        """Steps learned so far (calls of :meth:`learn` since the start or :meth:`reset`)."""
+        return self.steps
+
+    # -- durable state ------------------------------------------------------------------
+    def _arrays(self) -> dict[str, np.ndarray]:
+        """The kernel's learned arrays, by name (weights, work vector, scalars)."""
+        return {"W": self._W, "vec": self._vec, "sc": self._sc}
+
+    def state(self) -> dict[str, Any]:
+        """Everything needed to continue this agent exactly, as a JSON-ready dict.
+
+        Floats are Python floats (JSON writes them with ``repr``, which reads back to the same
+        bits); the non-finite values some scratch cells hold are the strings ``"nan"``,
+        ``"inf"``, ``"-inf"``. The random streams are counter-based (:mod:`engagerl.rng`): their
+        position is the number of draws since the stream's start.
+        """
+        key0 = new_state(self.seed, 0)
+        arrays = self._arrays()
+        learners: dict[str, Any] = {
+            "W": [[_enc(x) for x in row] for row in arrays["W"].tolist()],
+            "vec": [_enc(x) for x in arrays["vec"].tolist()],
+            "scalars": {n: _enc(x) for n, x in zip(SCALAR_NAMES, arrays["sc"].tolist(),
+                                                   strict=True)},
+        }
+        return {
+            "format": STATE_FORMAT,
+            "version": STATE_VERSION,
+            "model": self.model.name,
+            "params": {k: _enc(v) for k, v in self.params.items()},
+            "config": {
+                "seed": int(self.seed),
+                "n_actions": int(self.task.n_actions),
+                "n_features": self._n_features_arg,
+                "sampling": self.task.sampling,
+                "param_min": _enc(self.task.param_min),
+                "param_max": _enc(self.task.param_max),
+                "grid_step": _enc(self.task.grid_step),
+                "cacla": self.cacla,
+                "sigma2q_init": _enc(self.sigma2q_init),
+                "sigma_trend": self.sigma_trend,
+            },
+            "step": int(self.steps),
+            "decision": (None if self.decision is None else
+                         {"action": self.decision.action, "param": _enc(self.decision.param)}),
+            "features": (None if self._state is None else
+                         {"index": [int(i) for i in self._state[0]],
+                          "value": [_enc(x) for x in self._state[1].tolist()]}),
+            "streams": {
+                "agent": _draws(self._key, key0[0]),
+                "person": [_draws(w, k) for w, k in zip(self._hrng, key0, strict=True)],
+            },
+            "learners": learners,
+        }
+
+    @classmethod
+    def from_state(cls, state: Mapping[str, Any]) -> OnlineAgent:
+        """The agent :meth:`state` described, ready to continue (its next call: :meth:`learn`
+        if it had taken a decision, else :meth:`act`). A dict of another format or version,
+        or whose arrays do not fit its model and configuration, raises :class:`UsageError`."""
+        if not isinstance(state, Mapping) or state.get("format") != STATE_FORMAT:
+            raise UsageError(f"not an engagerl agent state (its 'format' must be "
+                             f"{STATE_FORMAT!r})")
+        if state.get("version") != STATE_VERSION:
+            raise UsageError(f"agent state version {state.get('version')!r} is not readable by "
+                             f"this engagerl, which reads version {STATE_VERSION}")
+        try:
+            return cls._from_state(state)
+        except UsageError:
+            raise
+        except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
+            what = f"missing field {exc}" if isinstance(exc, KeyError) else str(exc)
+            raise UsageError(f"agent state is malformed ({what}); write it with "
+                             "OnlineAgent.state() or save()") from None
+
+    @classmethod
+    def _from_state(cls, state: Mapping[str, Any]) -> OnlineAgent:
+        cfg = state["config"]
+        params = {k: _dec(v) for k, v in state["params"].items()}
+        agent = cls(state["model"], params, seed=int(cfg["seed"]),
+                    n_actions=int(cfg["n_actions"]),
+                    n_features=None if cfg["n_features"] is None else int(cfg["n_features"]),
+                    sampling=str(cfg["sampling"]), param_min=_dec(cfg["param_min"]),
+                    param_max=_dec(cfg["param_max"]), grid_step=_dec(cfg["grid_step"]),
+                    cacla=_flag(cfg["cacla"]), sigma2q_init=_dec(cfg["sigma2q_init"]),
+                    sigma_trend=_flag(cfg["sigma_trend"]))
+        lr = state["learners"]
+        scalars = lr["scalars"]
+        if set(scalars) != set(SCALAR_NAMES):
+            raise UsageError("agent state's learned scalars do not match this engagerl's "
+                             f"({', '.join(SCALAR_NAMES)})")
+        given = {"W": np.array([[_dec(x) for x in row] for row in lr["W"]], dtype=np.float64),
+                 "vec": np.array([_dec(x) for x in lr["vec"]], dtype=np.float64),
+                 "sc": np.array([_dec(scalars[n]) for n in SCALAR_NAMES], dtype=np.float64)}
+        for name, fresh in agent._arrays().items():
+            if given[name].shape != fresh.shape:
+                raise UsageError(
+                    f"agent state's {name} has shape {given[name].shape}, but model "
+                    f"{agent.model.name} with {agent.task.n_actions} actions and "
+                    f"{agent.n_features} features needs {fresh.shape}")
+            fresh[...] = given[name]  # in place: the arrays keep their layout and dtype
+        steps = state["step"]
+        if not isinstance(steps, int) or isinstance(steps, bool) or steps < 0:
+            raise UsageError("agent state's 'step' must be a whole number >= 0")
+        agent.steps = steps
+        key0 = new_state(agent.seed, 0)
+        streams = state["streams"]
+        person = streams["person"]
+        if len(person) != key0.size:
+            raise UsageError(f"agent state has {len(person)} person streams, not {key0.size}")
+        agent._key = _word(streams["agent"], key0[0])
+        for s, n in enumerate(person):
+            agent._hrng[s] = _word(n, key0[s])
+        feats = state["features"]
+        if feats is not None:
+            idx = np.array([int(i) for i in feats["index"]], dtype=np.int64)
+            val = np.array([_dec(x) for x in feats["value"]], dtype=np.float64)
+            if (idx.ndim != 1 or idx.size == 0 or idx.shape != val.shape or idx.min() < 0
+                    or idx.max() >= agent.n_features):
+                raise UsageError(f"agent state's features do not fit {agent.n_features} "
+                                 "features")
+            agent._state = (idx, val)
+            agent.decision = agent._pending()
+        dec = state["decision"]
+        want = None if agent.decision is None else {"action": agent.decision.action,
+                                                    "param": agent.decision.param}
+        got = None if dec is None else {"action": int(dec["action"]),
+                                        "param": _dec(dec["param"])}
+        if got != want:
+            raise UsageError("agent state's decision does not match its learned scalars "
+                             "(the file was edited or mixes two states)")
+        return agent
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write :meth:`state` to ``path`` (JSON), atomically and durably: when this returns
+        the whole file is on disk (file and directory fsynced); a crash leaves the old file
+        or the new one, never a mixture. Returns the path."""
+        text = json.dumps(self.state(), allow_nan=False, separators=(",", ":"))
+        target = Path(path)
+        with atomic_path(target) as tmp:
+            with open(tmp, "w", encoding="utf-8") as fh:
+                fh.write(text)
+                fh.write("\n")
+                fh.flush()
+                os.fsync(fh.fileno())
+        fsync_dir(target.parent)
+        return target
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str], *, model: str | None = None) -> OnlineAgent:
+        """The agent saved in ``path`` by :meth:`save`; a missing, truncated or foreign file,
+        one of another version, or (with ``model``) one of another model, raises
+        :class:`UsageError` with one line."""
+        p = Path(path)
+        try:
+            text = p.read_text(encoding="utf-8")
+        except FileNotFoundError:
+            raise UsageError(f"agent state file {str(p)!r} does not exist") from None
+        except (OSError, UnicodeDecodeError) as exc:
+            raise UsageError(f"cannot read agent state file {str(p)!r}: {exc}") from None
+        try:
+            state = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise UsageError(f"agent state file {str(p)!r} is truncated or not JSON "
+                             f"({exc.msg} at line {exc.lineno}, column {exc.colno})") from None
+        try:
+            agent = cls.from_state(state)
+        except UsageError as exc:
+            raise UsageError(f"agent state file {str(p)!r}: {exc}") from None
+        if model is not None and agent.model.name != get_model(model).name:
+            raise UsageError(f"agent state file {str(p)!r} holds model {agent.model.name!r}, "
+                             f"not {get_model(model).name!r}")
+        return agent
+
+
+def fsync_dir(path: str | os.PathLike[str]) -> None:
+    """Make a rename or a new file in directory ``path`` durable (no-op where unsupported)."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+_NONFINITE = {"nan": math.nan, "inf": math.inf, "-inf": -math.inf}
+
+
+def _enc(x: float) -> float | str:
+    """A float for strict JSON: itself when finite (exact through repr), else a name."""
+    x = float(x)
+    if math.isfinite(x):
+        return x
+    return "nan" if math.isnan(x) else ("inf" if x > 0 else "-inf")
+
+
+def _dec(x: object) -> float:
+    if isinstance(x, str):
+        if x in _NONFINITE:
+            return _NONFINITE[x]
+        raise ValueError(f"{x!r} is not a number")
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        raise TypeError(f"{x!r} is not a number")
+    return float(x)
+
+
+def _flag(x: object) -> bool:
+    if not isinstance(x, bool):
+        raise TypeError(f"{x!r} is not true or false")
+    return x
+
+
+def _draws(word: np.uint64 | int, start: np.uint64 | int) -> int:
+    """How many draws a counter-based stream made: word = start + n * GOLDEN (mod 2^64)."""
+    return ((int(word) - int(start)) * _GOLDEN_INV) % 2**64
+
+
+def _word(draws: object, start: np.uint64 | int) -> np.uint64:
+    if not isinstance(draws, int) or isinstance(draws, bool) or not 0 <= draws < 2**64:
+        raise TypeError(f"stream position {draws!r} is not a whole number of draws")
+    return np.uint64((int(start) + draws * int(GOLDEN)) % 2**64)
