@@ -1,4 +1,4 @@
-"""Exactness against the logged runs of the original code (SPEC.md A; reference README)."""
+"""Exactness against the logged runs of the original code (docs/model.md#sources; data README)."""
 
 from __future__ import annotations
 

@@ -92,9 +92,9 @@ class Dimension:
 
 
 SEARCH_SPACE: tuple[Dimension, ...] = (
-    # The person and the estimator (SPEC.md B, "inferred").
+    # The person and the estimator (docs/model.md#open-choices: no published code).
     Dimension("person.width", "log", 0.8, 5.0,
-              why="width w of H: SPEC.md B reads sigma* = 10 as a variance (w = sqrt(10))"),
+              why="width w of H: the first reading takes sigma* = 10 as a variance (w = sqrt(10))"),
     Dimension("person.hp_width", "log", 0.8, 6.0, why="the estimator's width for MSD/k -> H"),
     Dimension("person.hp_k", "log", 0.4, 4.0, why="head-yaw spread per unit of parameter error"),
     Dimension("person.hp_noise_correction", "choice", choices=(False, True),
@@ -195,7 +195,7 @@ def candidate_of(exp: HeadposeExperiment, space: Sequence[Dimension]) -> Candida
     """The values the experiment gives to each dimension of the space.
 
     Numeric values are clamped to the dimension's range: the start of a search is the base
-    configuration projected into the space (SPEC.md's first try has tau2 < tau1, for example,
+    configuration projected into the space (spec-first-try has tau2 < tau1, for example,
     which the space excludes).
     """
     out: Candidate = {}

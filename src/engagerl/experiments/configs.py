@@ -1,6 +1,6 @@
 """Named configurations of the head-pose experiments.
 
-``spec-first-try`` is the starting point of SPEC.md B; ``calibrated`` is what
+``spec-first-try`` is the first reading of docs/model.md#open-choices; ``calibrated`` is what
 ``engagerl calibrate`` selected (the comments give the command, its seed and its score);
 ``calibrated-meta-off`` is the former fit, whose tau2 = 1 switched the meta-learning off.
 """
@@ -14,7 +14,7 @@ from engagerl.experiments.settings import HeadposeExperiment
 
 SPEC_FIRST_TRY = HeadposeExperiment(
     name="spec-first-try",
-    description="SPEC.md B's first try: the agent settings of later code by one of the authors "
+    description="The first try: the agent settings of later code by one of the authors "
                 "for non-stationary tasks, w = sqrt(10), continuous sampling, one action "
                 "(pointing), 200 trials with the perturbation after trial 100.",
     agent={"gamma": 0.7, "alpha_c": 0.1, "alpha_a": 0.5, "alpha_q": 0.4, "tau1": 10.0,
@@ -40,7 +40,7 @@ SPEC_FIRST_TRY = HeadposeExperiment(
 # resolve to (calibration.agent_params), unrounded.
 CALIBRATED = HeadposeExperiment(
     name="calibrated",
-    description="SPEC.md B's choices with the open settings fitted to Tables I-IV and claims "
+    description="The first try's choices with the open settings fitted to Tables I-IV and claims "
                 "C4-C8, C9h by `engagerl calibrate --seed 7000` (budget in configs.py), with the "
                 "meta-learning kept active (tau2 / tau1 = 13.1) and sigma read from the trend "
                 "of the reward averages as in the seed paper's Eq. 8 (meta_sigma = 'eq8').",

@@ -57,7 +57,7 @@ class HeadposeExperiment:
     """how the settings were chosen: the command that selected them and its score"""
     model: str = "meta"
     meta_sigma: str = "level"
-    """how the meta-learned sigma reads the reward averages: 'level' (the TCDS code, SPEC.md A.3:
+    """how the meta sigma reads the averages (docs/model.md#sigma-rules): 'level' (the TCDS code:
     sigma = G(g m1), m1 the accumulated mu (r_short - r_long)) or 'eq8' (the seed paper's Eq. 8
     as printed: sigma = G(g mu tau2 Delta r_long) = G(g mu (r_short - r_long)), the trend)"""
     agent: Mapping[str, float] = field(default_factory=dict)

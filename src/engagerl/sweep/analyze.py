@@ -1,6 +1,6 @@
 """Analysis of a results directory: the best settings, a plot, a re-evaluation sweep.
 
-Performance of a setting is the mean over its runs of each run's mean engagement (SPEC.md A)
+Performance of a setting: mean over runs of each run's mean engagement (docs/model.md#performance)
 or mean reward. The confidence interval of that mean is Student's t (from the stored mean,
 std and run count) or, when the per-run values were stored, a BCa bootstrap (scipy).
 """
