@@ -15,13 +15,8 @@ from pathlib import Path
 
 from engagerl.experiments import claims as claims_mod
 from engagerl.experiments import figures
-from engagerl.experiments.protocols import (
-    run_impulses,
-    run_noise_sweep,
-    run_steps,
-    run_tcds,
-)
 from engagerl.experiments.report import ReportInputs, write_report
+from engagerl.experiments.seeds import check_claims, run_protocols
 from engagerl.experiments.settings import HeadposeExperiment
 from engagerl.experiments.tables import (
     TableScore,
@@ -30,7 +25,6 @@ from engagerl.experiments.tables import (
     table_means,
     write_tables,
 )
-from engagerl.task import TaskConfig
 
 TCDS_RUNS = 10  # seed paper, Fig. 1: 10 simulations per algorithm
 QUICK_RUNS = 10
@@ -91,15 +85,10 @@ def reproduce(exp: HeadposeExperiment, out: Path, *, seed: int = 0, quick: bool 
     n_resamples = 200 if quick else 2000
     bar = _Progress(12, progress)
     try:
-        tcds = run_tcds(runs=tcds_runs, seed=seed, task=TaskConfig())
-        bar.step("Fig. 1 runs")
-        fig2 = run_steps(exp, runs=1, seed=seed, count=2, protocol="fig2")
-        step = run_steps(exp, runs=runs, seed=seed)
-        bar.step("Figs. 2-3 runs")
-        impulses = run_impulses(exp, exp.durations, runs=runs, seed=seed)
-        bar.step("Tables I-IV runs")
-        sweep = run_noise_sweep(exp, exp.noise_levels, runs=runs, seed=seed)
-        bar.step("Fig. 6 runs")
+        pr = run_protocols(exp, seed=seed, runs=runs, tcds_runs=tcds_runs)
+        tcds, fig2, step, impulses, sweep = pr.tcds, pr.fig2, pr.step, pr.impulses, pr.sweep
+        for label in ("Fig. 1 runs", "Figs. 2-3 runs", "Tables I-IV runs", "Fig. 6 runs"):
+            bar.step(label)
         tables = measured_tables(impulses, seed=seed, n_resamples=n_resamples)
         files = write_tables(tables, out / "tables")
         score = score_means(table_means(tables), [r.duration for r in tables["engagement_mad"]])
@@ -117,7 +106,7 @@ def reproduce(exp: HeadposeExperiment, out: Path, *, seed: int = 0, quick: bool 
         bar.step("Fig. 5")
         figures.figure6(sweep, paths["Fig. 6"], dpi)
         bar.step("Fig. 6")
-        checks = claims_mod.check_all(tcds, fig2, step, impulses, sweep, exp)
+        checks = check_claims(exp, pr)
         seconds = time.perf_counter() - t0
         report = write_report(ReportInputs(exp, seed, quick, runs, tcds_runs, tables, score,
                                            checks, paths, seconds, out), out / "report.md")
