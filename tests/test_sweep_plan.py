@@ -103,7 +103,9 @@ def test_pending_covers_exactly_the_uncovered_settings(cover, size):
     n, covered = cover
     text = f'[sweep]\nmodel = "meta"\n[random]\nsamples = {n}\nmu = [0, 1]\n'
     plan = Plan(spec_of(text))
-    pending = plan.pending(covered, size)
+    pending = list(plan.pending(covered, size))
+    assert pending == subtract_intervals(list(plan.chunks(size)), covered)
+    assert plan.pending_counts(covered, size) == (len(pending), sum(b - a for a, b in pending))
     done = np.zeros(n, dtype=int)
     for a, b in covered:
         done[a:b] += 1
@@ -113,7 +115,7 @@ def test_pending_covers_exactly_the_uncovered_settings(cover, size):
         done[a:b] += 1
     assert np.all(done == 1)  # every setting exactly once: nothing lost, nothing twice
     if not covered:
-        assert pending == plan.chunks(size)
+        assert pending == list(plan.chunks(size))
 
 
 def test_subtract_intervals_examples():

@@ -168,12 +168,16 @@ def test_failed_write_leaves_no_partial_file(tmp_path, small, monkeypatch):
         return real(table, where, **kw)
 
     monkeypatch.setattr(pq, "write_table", half_then_fail)
-    with pytest.raises(OSError, match="disk full"):
+    with pytest.raises(UsageError, match=r"cannot write settings 5\.\.9: disk full "
+                                         r"\(5/24 settings are saved"):
         run_sweep(spec, out, chunk_size=5, progress=False)
     assert len(chunk_files(out)) == 1 and not temp_files(out)
     monkeypatch.setattr(pq, "write_table", real)
     # a temporary file left by a writer killed mid-write is cleared on resume
-    (out / ".chunk-000000005-000000010-0000000000000000.parquet.abc.tmp").write_bytes(b"x")
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True).stdout.strip()
+    (out / f".chunk-000000005-000000010-0000000000000000.parquet.{dead}-0badc0de.tmp"
+     ).write_bytes(b"x")
     run_sweep(spec, out, chunk_size=5, progress=False)
     assert len(chunk_files(out)) == 5 and not temp_files(out)
     assert len(load_results(out)[1]) == 24
@@ -190,8 +194,12 @@ def test_a_directory_of_another_sweep_is_refused(tmp_path, small, small_dir):
     name = chunk_files(out)[0].name
     bad = out / name.replace(name[-24:-8], "0123456789abcdef")
     chunk_files(out)[0].rename(bad)
-    with pytest.raises(UsageError, match="does not hold settings of this sweep"):
-        run_sweep(spec, out, progress=False)
+    # ... moved aside (not deleted) and its settings run again
+    notes = []
+    report = run_sweep(spec, out, progress=False, note=notes.append)
+    assert report.complete and report.rejected == 1 and report.new_settings == 24
+    assert "has a name whose hash is not this sweep's" in notes[0]
+    assert (out / "rejected" / bad.name).is_file() and not bad.exists()
 
 
 def test_sigkill_mid_sweep_then_resume(tmp_path):

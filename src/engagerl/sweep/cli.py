@@ -80,6 +80,7 @@ def _default_out(name: str, args: argparse.Namespace) -> Path:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
+    from engagerl.io import check_output_dir
     from engagerl.sweep.spec import load_spec, shipped_sweeps, with_overrides
 
     if args.list:
@@ -99,50 +100,83 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else _default_out(spec.name, args)
 
     if args.dry_run:
-        return _dry_run(spec, out, args.chunk_size)
+        return _dry_run(spec, out, args)
 
+    from engagerl.errors import Terminated
     from engagerl.sweep.executors import make_executor
     from engagerl.sweep.runner import run_sweep
 
+    check_output_dir(out)  # before connecting to a cluster or starting workers
     executor = make_executor(workers=args.workers, scheduler=args.scheduler)
-    report = run_sweep(spec, out, executor=executor, chunk_size=args.chunk_size,
-                       progress=False if args.no_progress else None,
-                       max_chunks=args.max_chunks)
+    try:
+        report = run_sweep(spec, out, executor=executor, chunk_size=args.chunk_size,
+                           progress=False if args.no_progress else None,
+                           max_chunks=args.max_chunks)
+    except KeyboardInterrupt as exc:
+        term = isinstance(exc, Terminated)
+        r = getattr(exc, "sweep_report", None)
+        saved = (f"{r.done_settings}/{r.n_settings} settings are saved ({r.new_chunks} "
+                 "chunk(s) written now)" if r is not None else "nothing was lost")
+        print(f"engagerl sweep: {'terminated (SIGTERM)' if term else 'interrupted (Ctrl-C)'}: "
+              f"stopped at once; {saved}; chunks that were still running were discarded and "
+              "run again when the same command resumes", file=sys.stderr, flush=True)
+        return 143 if term else 130
     print(report.summary())
+    sys.stdout.flush()
     return 0
 
 
-def _dry_run(spec: SweepSpec, out: Path, chunk_size: int | None) -> int:
+def _dry_run(spec: SweepSpec, out: Path, args: argparse.Namespace) -> int:
+    """The plan, by arithmetic: answers at once and in constant memory for any size."""
+    from engagerl.sweep.executors import available_cores
     from engagerl.sweep.plan import Plan
+    from engagerl.sweep.runner import check_plan_memory
     from engagerl.sweep.store import SweepStore
 
     plan = Plan(spec)
-    size = chunk_size or spec.chunk_size or plan.default_chunk_size()
+    size = args.chunk_size or spec.chunk_size or plan.default_chunk_size()
     covered: list[tuple[int, int]] = []
+    notes = []
     store = SweepStore(out)
     if store.manifest_path.exists():
-        manifest = store.read_manifest()
+        manifest = store.read_manifest(check_identity=False)
         if manifest.get("identity") != plan.identity:
-            print(f"note: {out} holds a different sweep; running would refuse it",
-                  file=sys.stderr)
+            notes.append(f"{out} holds a different sweep; running would refuse it")
         else:
-            found = store.chunks()
-            store.verify(plan, found)
-            covered = [(c.start, c.stop) for c in found]
-    pending = plan.pending(covered, size)
-    left = sum(b - a for a, b in pending)
+            prev = 0
+            for c in store.chunks():  # names only; running checks each file's content
+                if (c.start >= prev and c.stop <= plan.n_settings
+                        and plan.digest(c.start, c.stop) == c.digest):
+                    covered.append((c.start, c.stop))
+                    prev = c.stop
+                else:
+                    notes.append(f"{c.path.name} is not a chunk of this sweep; running would "
+                                 "move it aside")
+    n_left, left = plan.pending_counts(covered, size)
+    slots = 0 if args.scheduler else (args.workers or available_cores())
     print(f"sweep {spec.name} ({spec.source}): model {spec.model}, seed {spec.seed}, "
           f"identity {plan.identity[:12]}")
     print(f"  swept: {', '.join(spec.swept_names) or '(none)'}")
     print(f"  {spec.n_settings} settings = grid {spec.n_grid} x list {spec.n_list} x random "
           f"{spec.n_random}; {spec.runs} run(s) x {spec.steps} steps each "
           f"= {spec.agent_steps:.4g} agent-steps")
-    print(f"  chunks of {size} settings: {len(plan.chunks(size))} in all; "
-          f"{left} settings in {len(pending)} chunk(s) left in {out}")
+    print(f"  chunks of {size} settings: {plan.n_chunks(size)} in all; "
+          f"{left} settings in {n_left} chunk(s) left in {out}")
+    from engagerl.limits import format_bytes
+
+    try:
+        check_plan_memory(plan, size, slots)
+        print(f"  memory: about {format_bytes(plan.chunk_bytes(size))} per chunk, "
+              f"{max(slots, 1)} at a time")
+    except UsageError as exc:
+        print(f"  memory: running would be refused: {exc}")
+    for text in notes:
+        print(f"  note: {text}")
     return 0
 
 
 def cmd_analyze(args: argparse.Namespace) -> int:
+    from engagerl.io import check_output_file
     from engagerl.sweep.analyze import (
         best_table,
         export_top,
@@ -152,6 +186,15 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     )
     from engagerl.sweep.store import load_results
 
+    if args.y and not args.x:
+        raise UsageError("--y needs --x")
+    # Every output is checked before the results are read.
+    plot_path = None if args.no_plot else Path(args.plot or Path(args.dir) / "performance.png")
+    if plot_path is not None and Path(args.dir).is_dir():
+        check_output_file(plot_path, what="--plot")
+    for flag, path in (("--csv", args.csv), ("--export", args.export)):
+        if path:
+            check_output_file(path, what=flag)
     manifest, df = load_results(args.dir, runs_columns=args.ci == "bootstrap")
     table = best_table(df, manifest, metric=args.metric, top=args.top, level=args.level,
                        ci=args.ci)
@@ -170,16 +213,14 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         with atomic_path(args.csv) as tmp:
             table.to_csv(tmp, index=False, float_format="%.17g")
         print(f"table written to {args.csv}")
-    if args.y and not args.x:
-        raise UsageError("--y needs --x")
-    if not args.no_plot and manifest["sweep"]["swept"] and len(df):
+    if plot_path is not None and manifest["sweep"]["swept"] and len(df):
         params = [p for p in (args.x, args.y) if p] or None
-        path = plot_performance(df, manifest, args.plot or Path(args.dir) / "performance.png",
-                                params=params, metric=args.metric)
+        path = plot_performance(df, manifest, plot_path, params=params, metric=args.metric)
         print(f"plot written to {path}")
     if args.export:
         seed = args.export_seed if args.export_seed is not None else manifest["sweep"]["seed"] + 1
         export_top(table, manifest, args.export, runs=args.export_runs, seed=seed)
         print(f"re-evaluation sweep written to {args.export} ({len(table)} settings x "
               f"{args.export_runs} runs, seed {seed}); run it with: engagerl sweep {args.export}")
+    sys.stdout.flush()  # a closed pipe (analyze DIR | head) is reported here, not at exit
     return 0

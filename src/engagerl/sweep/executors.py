@@ -13,11 +13,13 @@ run id, so all of them give the same numbers, bit for bit.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import socket
 import threading
-from collections.abc import Iterable, Iterator
+import time
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -85,16 +87,26 @@ class Executor(Protocol):
     """Runs units; yields (unit, result) as each finishes."""
 
     description: str
+    workers: int
+    local_slots: int
+    """chunks this machine runs at once (0: they run elsewhere); sizes the memory check"""
 
     def run(self, units: Iterable[WorkUnit]) -> Iterator[tuple[WorkUnit, UnitResult]]: ...
 
-    def close(self) -> None: ...
+    def drain(self) -> list[tuple[WorkUnit, UnitResult]]:
+        """Finished results not handed out yet (written when the sweep is interrupted)."""
+        ...
+
+    def close(self) -> None:
+        """Stop at once; no process of this executor outlives the call."""
+        ...
 
 
 class InProcessExecutor:
     def __init__(self) -> None:
         self.description = "in-process (1 worker)"
         self.workers = 1
+        self.local_slots = 1
 
     def run(self, units: Iterable[WorkUnit]) -> Iterator[tuple[WorkUnit, UnitResult]]:
         import numba
@@ -106,42 +118,113 @@ class InProcessExecutor:
         finally:
             numba.set_num_threads(before)
 
+    def drain(self) -> list[tuple[WorkUnit, UnitResult]]:
+        return []
+
     def close(self) -> None:
         pass
 
 
-def _worker_init() -> None:
-    # The parent handles Ctrl-C (it cancels what is queued; running chunks finish).
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def _die_with_parent(parent: int) -> None:
+    """Make this worker exit when the sweep process `parent` is gone, however it ended.
+
+    On Linux the kernel sends SIGKILL the moment the parent dies (prctl PR_SET_PDEATHSIG;
+    a kernel running in numba holds the GIL, so no Python thread could notice in time).
+    Elsewhere a watchdog thread checks the parent once a second.
+    """
+    import sys
+
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            if libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0) == 0:
+                if os.getppid() != parent:  # it died before the call
+                    os._exit(1)
+                return
+        except (OSError, AttributeError):  # pragma: no cover - no usable libc
+            pass
+
+    def watch() -> None:  # pragma: no cover - non-Linux fallback
+        import time
+
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="engagerl-parent-watch", daemon=True).start()
+
+
+def _worker_init(parent: int) -> None:
+    # The sweep process handles Ctrl-C (a terminal sends SIGINT to the whole process group)
+    # and stops the workers itself; SIGTERM keeps its default action (exit).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    _die_with_parent(parent)
     import numba
 
     numba.set_num_threads(1)
 
 
-class LocalExecutor:
-    """Spawned worker processes (spawn: the OpenMP layer of numba is not fork-safe)."""
+def _exit_text(code: int | None) -> str:
+    if code is None:
+        return "still running"
+    if code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exit status {code}"
 
-    def __init__(self, workers: int, *, max_restarts: int = 3) -> None:
+
+class WorkerDeaths(UsageError):
+    """A chunk kept losing its worker process (out of memory, killed): the sweep stops."""
+
+
+class LocalExecutor:
+    """Spawned worker processes (spawn: the OpenMP layer of numba is not fork-safe).
+
+    A worker that dies breaks the pool: a note is printed, a new pool is started and the
+    chunks that were in flight run again. A chunk that has been in flight at
+    ``max_restarts + 1`` deaths stops the sweep (:class:`WorkerDeaths`, one line).
+    """
+
+    def __init__(self, workers: int, *, max_restarts: int = 3,
+                 note: Callable[[str], None] | None = None) -> None:
         if workers < 1:
             raise UsageError(f"--workers={workers} must be >= 1")
         self.workers = workers
+        self.local_slots = workers
         self.max_restarts = max_restarts
         self.restarts = 0
+        """pool restarts so far (each after a worker died)"""
+        self.note = note or _print_note
         self.description = f"local processes ({workers} workers)"
         self._pool: ProcessPoolExecutor | None = None
+        self._procs: dict[int, Any] = {}
+        self._inflight: dict[Future[UnitResult], WorkUnit] = {}
 
     def _new_pool(self) -> ProcessPoolExecutor:
         import multiprocessing as mp
 
         return ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context("spawn"),
-                                   initializer=_worker_init)
+                                   initializer=_worker_init, initargs=(os.getpid(),))
+
+    def _remember_processes(self, pool: ProcessPoolExecutor) -> None:
+        self._procs.update(getattr(pool, "_processes", None) or {})
 
     def run(self, units: Iterable[WorkUnit]) -> Iterator[tuple[WorkUnit, UnitResult]]:
         todo = iter(units)
         window = 2 * self.workers
-        inflight: dict[Future[UnitResult], WorkUnit] = {}
+        inflight = self._inflight
         retry: list[WorkUnit] = []
+        lost: dict[tuple[int, int], int] = {}
         pool = self._pool = self._new_pool()
+        self._procs = {}
         try:
             while True:
                 broken = False
@@ -155,36 +238,95 @@ class LocalExecutor:
                         retry.append(u)
                         broken = True
                         break
+                self._remember_processes(pool)
                 if not broken:
                     if not inflight:
                         return
                     done, _ = wait(inflight, return_when=FIRST_COMPLETED)
                     for f in done:
-                        u = inflight.pop(f)
                         try:
                             res = f.result()
                         except BrokenProcessPool:
                             broken = True
-                            retry.append(u)
                             continue
+                        u = inflight.pop(f)
                         yield u, res
                 if broken:
                     # Every unit still in flight is lost with the pool: run them again.
-                    retry.extend(inflight.values())
+                    again = list(inflight.values())
                     inflight.clear()
+                    retry.extend(again)
                     self.restarts += 1
-                    if self.restarts > self.max_restarts:
-                        raise RuntimeError(f"local worker processes died {self.restarts} times; "
-                                           "giving up (finished chunks are kept)")
-                    pool.shutdown(wait=False, cancel_futures=True)
+                    dead = self._dead_workers()
+                    worst = None
+                    for u in again:
+                        key = (u.start, u.stop)
+                        lost[key] = lost.get(key, 0) + 1
+                        if lost[key] > self.max_restarts and worst is None:
+                            worst = u
+                    if worst is not None:
+                        raise WorkerDeaths(
+                            f"a worker process died ({dead}) {lost[(worst.start, worst.stop)]} "
+                            f"times while settings {worst.start}..{worst.stop - 1} were in "
+                            "flight; giving up (finished chunks are kept). Out of memory? "
+                            "Try fewer --workers or a smaller --chunk-size, then run the same "
+                            "command to resume")
+                    attempt = max(lost[(u.start, u.stop)] for u in again) + 1 if again else 1
+                    self.note(f"a worker process died ({dead}); restarting the workers and "
+                              f"running its {len(again)} chunk(s) in flight again (attempt "
+                              f"{attempt} of {self.max_restarts + 1} at most per chunk)")
+                    self._stop_pool(pool, graceful=False)
                     pool = self._pool = self._new_pool()
+                    self._procs = {}
         finally:
             self.close()
 
+    def _dead_workers(self) -> str:
+        """How the pool's dead workers ended (the first abnormal exit)."""
+        codes = [p.exitcode for p in self._procs.values() if p.exitcode is not None]
+        culprits = [c for c in codes if c != -signal.SIGTERM] or codes
+        return _exit_text(culprits[0]) if culprits else "cause unknown"
+
+    def drain(self) -> list[tuple[WorkUnit, UnitResult]]:
+        """Results that have arrived but were not handed out yet (kept on an interrupt)."""
+        out = []
+        for f, u in list(self._inflight.items()):
+            if f.done() and not f.cancelled() and f.exception() is None:
+                out.append((u, f.result()))
+                del self._inflight[f]
+        return out
+
+    def _stop_pool(self, pool: ProcessPoolExecutor, *, graceful: bool) -> None:
+        procs = list({**self._procs, **(getattr(pool, "_processes", None) or {})}.values())
+        if graceful:
+            pool.shutdown(wait=True, cancel_futures=True)
+            return
+        pool.shutdown(wait=False, cancel_futures=True)
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+        deadline = time.monotonic() + 2.0
+        for p in procs:
+            p.join(max(0.0, deadline - time.monotonic()))
+        for p in procs:
+            if p.is_alive():
+                p.kill()
+                p.join(1.0)
+
     def close(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
-            self._pool = None
+        """Stop the workers: at once when chunks are still in flight (an interrupt), after
+        their last result otherwise. No worker outlives this call."""
+        pool, self._pool = self._pool, None
+        if pool is not None:
+            busy = any(not f.done() for f in self._inflight)
+            self._stop_pool(pool, graceful=not busy)
+        self._inflight.clear()
+
+
+def _print_note(text: str) -> None:
+    import sys
+
+    print(f"engagerl sweep: note: {text}", file=sys.stderr, flush=True)
 
 
 class DaskExecutor:
@@ -207,6 +349,7 @@ class DaskExecutor:
             raise UsageError(f"the Dask scheduler at {address!r} has fewer than {min_workers} "
                              f"worker(s) after {timeout:.0f} s") from None
         self.address = address
+        self.local_slots = 0
         self.threads_per_task = threads_per_task
         nthreads = self.client.nthreads()
         self.workers = len(nthreads)
@@ -233,7 +376,10 @@ class DaskExecutor:
         try:
             for fut in ac:
                 u = inflight.pop(fut.key)
-                res = fut.result()
+                try:
+                    res = fut.result()
+                except Exception as exc:  # every failure of a chunk becomes one line
+                    raise self._failure(u, exc) from None
                 if res.version != __version__:
                     raise UsageError(f"Dask worker {res.host} runs engagerl {res.version}, "
                                      f"this process {__version__}: install the same version")
@@ -246,8 +392,29 @@ class DaskExecutor:
             for f in list(ac.futures):
                 f.cancel()
 
+    def _failure(self, u: WorkUnit, exc: BaseException) -> UsageError:
+        name = type(exc).__name__
+        what = f"settings {u.start}..{u.stop - 1}"
+        if self.client.status not in ("running", "connecting") or name in (
+                "CancelledError", "FutureCancelledError", "CommClosedError"):
+            return UsageError(f"lost the Dask scheduler at {self.address} while {what} were "
+                              f"running ({name}); finished chunks are kept: restart the "
+                              "scheduler and its workers, then run the same command to resume")
+        if name == "KilledWorker":
+            return UsageError(f"Dask workers kept dying while running {what} ({exc}); giving "
+                              "up (finished chunks are kept). Out of memory? Give the workers "
+                              "more memory or use a smaller --chunk-size, then run the same "
+                              "command to resume")
+        line = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        return UsageError(f"{what} failed on a Dask worker: {name}: {line}; finished chunks "
+                          "are kept")
+
+    def drain(self) -> list[tuple[WorkUnit, UnitResult]]:
+        return []
+
     def close(self) -> None:
-        self.client.close()
+        with contextlib.suppress(Exception):  # a lost scheduler cannot be told goodbye
+            self.client.close(timeout=5)
 
 
 def _take(it: Iterator[WorkUnit], n: int) -> list[WorkUnit]:

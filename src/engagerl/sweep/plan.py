@@ -13,12 +13,14 @@ here depends on the chunk size, so neither do the results.
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Iterator
 from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 
 from engagerl.engine import AgentOptions
+from engagerl.models import N_PARAMS
 from engagerl.sweep.spec import SweepSpec
 from engagerl.task import TaskConfig
 
@@ -72,9 +74,11 @@ class WorkUnit:
 class Plan:
     """The settings of a sweep, addressable by index without materialising them all."""
 
-    def __init__(self, spec: SweepSpec) -> None:
+    def __init__(self, spec: SweepSpec, *, identity: str | None = None) -> None:
+        """``identity`` replaces ``spec.identity()`` when the spec was rebuilt from a
+        manifest (which only needs to lay out the settings, see ``store.manifest_plan``)."""
         self.spec = spec
-        self.identity = spec.identity()
+        self.identity = identity or spec.identity()
         self.names = spec.swept_names
         self.n_settings = spec.n_settings
         self._grid_values = [np.asarray(a.values, dtype=np.float64) for a in spec.grid]
@@ -142,20 +146,54 @@ class Plan:
         spread = -(-self.n_settings // MIN_CHUNKS)
         return int(max(1, min(by_steps, spread)))
 
-    def chunks(self, chunk_size: int) -> list[tuple[int, int]]:
-        """The nominal chunks: [k * size, (k + 1) * size) clipped to the settings."""
+    def n_chunks(self, chunk_size: int) -> int:
+        """Number of nominal chunks, by arithmetic."""
         if chunk_size < 1:
             raise ValueError("chunk_size must be >= 1")
-        return [(a, min(a + chunk_size, self.n_settings))
-                for a in range(0, self.n_settings, chunk_size)]
+        return -(-self.n_settings // chunk_size)
 
-    def pending(self, covered: list[tuple[int, int]], chunk_size: int) -> list[tuple[int, int]]:
+    def chunks(self, chunk_size: int) -> Iterator[tuple[int, int]]:
+        """The nominal chunks, lazily: [k * size, (k + 1) * size) clipped to the settings."""
+        return self.pending([], chunk_size)
+
+    def pending(self, covered: list[tuple[int, int]], chunk_size: int
+                ) -> Iterator[tuple[int, int]]:
         """The nominal chunks minus the settings already covered by finished chunk files.
 
         With an unchanged chunk size this is the unfinished chunks; after a change it also
-        yields the uncovered parts of partly covered chunks, so nothing runs twice.
+        yields the uncovered parts of partly covered chunks, so nothing runs twice. Lazy:
+        a plan of 10^11 settings costs nothing until its chunks are taken.
         """
-        return subtract_intervals(self.chunks(chunk_size), covered)
+        if chunk_size < 1:
+            raise ValueError("chunk_size must be >= 1")
+        for g0, g1 in gaps(covered, self.n_settings):
+            for k in range(g0 // chunk_size, (g1 - 1) // chunk_size + 1):
+                yield max(g0, k * chunk_size), min(g1, (k + 1) * chunk_size)
+
+    def pending_counts(self, covered: list[tuple[int, int]], chunk_size: int
+                       ) -> tuple[int, int]:
+        """(chunks, settings) that :meth:`pending` yields, by arithmetic."""
+        if chunk_size < 1:
+            raise ValueError("chunk_size must be >= 1")
+        chunks = settings = 0
+        for g0, g1 in gaps(covered, self.n_settings):
+            chunks += (g1 - 1) // chunk_size - g0 // chunk_size + 1
+            settings += g1 - g0
+        return chunks, settings
+
+    def chunk_bytes(self, chunk_size: int) -> int:
+        """Memory one chunk of `chunk_size` settings takes, by arithmetic: its work unit
+        (values and per-run parameters), the engine's batch (parameter matrix, run ids,
+        outputs, the task's schedule and grid) and the table written from it."""
+        spec = self.spec
+        settings = min(chunk_size, max(self.n_settings, 1))
+        runs = settings * spec.runs
+        swept = len(self.names)
+        per_run = 8 * (N_PARAMS + 2 * swept + 6) + (32 if spec.store_runs else 0)
+        per_setting = 8 * (2 * swept + 8)
+        task = spec.task
+        n_grid = (task.param_max - task.param_min) / task.grid_step + 1
+        return int(runs * per_run + settings * per_setting + 32 * task.steps + 8 * n_grid)
 
     def digest(self, start: int, stop: int, values: np.ndarray | None = None) -> str:
         """Hash of a chunk: the sweep identity, its settings' indices and their values."""
@@ -181,6 +219,17 @@ def _uniform_block(seed: int, block: int, k: int) -> np.ndarray:
     u = np.random.Generator(np.random.PCG64(ss)).random((RANDOM_BLOCK, k))
     u.setflags(write=False)
     return u
+
+
+def gaps(covered: list[tuple[int, int]], n: int) -> Iterator[tuple[int, int]]:
+    """The maximal parts of [0, n) that no covered half-open interval touches, in order."""
+    pos = 0
+    for a, b in sorted((max(a, 0), min(b, n)) for a, b in covered if b > a):
+        if a > pos:
+            yield pos, a
+        pos = max(pos, b)
+    if pos < n:
+        yield pos, n
 
 
 def subtract_intervals(intervals: list[tuple[int, int]], covered: list[tuple[int, int]]

@@ -30,6 +30,7 @@ import numpy as np
 
 from engagerl.engine import SIGMA2Q_INIT, AgentOptions
 from engagerl.errors import UsageError
+from engagerl.io import read_text
 from engagerl.models import MODELS, PARAM_NAMES, PRESETS, check_params, get_model, preset_params
 from engagerl.task import TaskConfig, task_setting_names
 
@@ -44,6 +45,10 @@ SWEEP_KEYS = ("model", "seed", "runs", "name", "description", "base", "chunk_siz
 GRID_TABLE_KEYS = ("start", "stop", "num", "log")
 RANGE_TABLE_KEYS = ("low", "high", "log")
 MAX_GRID_POINTS = 10_000_000
+MAX_LISTED_VALUES = 1_000_000
+"""grid-axis and list values in all (each is stored in the manifest and hashed)"""
+MAX_RUN_IDS = 2**64
+"""run ids ``setting * runs + r`` are 64-bit: n_settings * runs must stay below this"""
 SPEC_FORMAT = 1  # bump when the meaning of a resolved sweep changes (it is part of the identity)
 
 
@@ -169,8 +174,7 @@ class SweepSpec:
 
     def identity(self) -> str:
         """A hash of :meth:`resolved` (hex): two sweeps with equal identity give equal results."""
-        text = json.dumps(self.resolved(), sort_keys=True, separators=(",", ":"))
-        return hashlib.sha256(text.encode()).hexdigest()
+        return identity_of(self.resolved())
 
     def describe(self) -> dict[str, Any]:
         """The resolved sweep plus the descriptive keys (for the manifest)."""
@@ -178,6 +182,18 @@ class SweepSpec:
         out.update(name=self.name, description=self.description, base=self.base,
                    chunk_size=self.chunk_size, source=self.source)
         return out
+
+
+DESCRIPTIVE_KEYS = ("name", "description", "base", "chunk_size", "source")
+"""keys of :meth:`SweepSpec.describe` that are not part of the identity"""
+
+
+def identity_of(resolved: Mapping[str, Any]) -> str:
+    """SHA-256 (hex) of a resolved sweep (:meth:`SweepSpec.resolved`, or a manifest's
+    ``sweep`` table less :data:`DESCRIPTIVE_KEYS`): the sweep's identity."""
+    data = {k: v for k, v in resolved.items() if k not in DESCRIPTIVE_KEYS}
+    text = json.dumps(data, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def _jsonable(x: Any) -> Any:
@@ -210,9 +226,15 @@ def shipped_sweeps() -> dict[str, str]:
 def load_spec(path_or_name: str | Path) -> SweepSpec:
     """Read a sweep file, or a shipped sweep by name (e.g. ``meta-random``)."""
     p = Path(path_or_name)
-    if p.is_file():
-        return parse_spec_text(p.read_text(), source=str(p), default_name=p.stem)
     name = str(path_or_name)
+    if "\x00" in name:
+        raise UsageError(f"sweep file name {name!r} contains a NUL byte")
+    if p.is_dir():
+        raise UsageError(f"sweep file {name} is a directory; give a .toml file or the name of "
+                         "a shipped sweep (engagerl sweep --list)")
+    if p.is_file():
+        return parse_spec_text(read_text(p, what="sweep file"), source=str(p),
+                               default_name=p.stem)
     stem = name[: -len(".toml")] if name.endswith(".toml") else name
     shipped = shipped_sweeps()
     if "/" not in stem and stem in shipped:
@@ -326,6 +348,33 @@ def _grid_axis(ctx: _Ctx, name: str, spec: object) -> Axis:
     return Axis(name, values, log)
 
 
+def _axis_length(value: object) -> int:
+    """Values of a [grid] or [list] entry, read off the TOML without making them."""
+    if isinstance(value, list):
+        return len(value)
+    if isinstance(value, dict):
+        num = value.get("num")
+        if isinstance(num, int) and not isinstance(num, bool):
+            return num
+    return 0  # malformed: the entry's own check says how
+
+
+def _check_sizes(ctx: _Ctx, grid: Mapping[str, object], listed: Mapping[str, object]) -> None:
+    """Refuse an oversized grid by arithmetic, before any axis is laid out."""
+    lengths = [_axis_length(v) for v in grid.values()]
+    points = math.prod(lengths)
+    if points > MAX_GRID_POINTS:
+        raise ctx.fail("[grid]", f"{' x '.join(map(str, lengths))} = {points:.4g} grid points, "
+                                 f"more than the limit of {MAX_GRID_POINTS:.0e}; use fewer "
+                                 "points, or a [random] search")
+    stored = sum(lengths) + sum(_axis_length(v) for v in listed.values())
+    if stored > MAX_LISTED_VALUES:
+        raise ctx.fail("[grid]" if sum(lengths) > MAX_LISTED_VALUES else "[list]",
+                       f"{stored:.4g} values in all, more than the limit of "
+                       f"{MAX_LISTED_VALUES:.0e} (each is stored in the manifest); use a "
+                       "[random] search for so many settings")
+
+
 def _range(ctx: _Ctx, name: str, spec: object) -> Range:
     key = f"[random] {name}"
     if isinstance(spec, list):
@@ -401,6 +450,9 @@ def parse_spec(data: Mapping[str, Any], *, source: str = "<sweep>", default_name
     name = ctx.string("[sweep] name", sweep.get("name", default_name))
     if not name or any(c in name for c in "/\\") or name.startswith("."):
         raise ctx.fail("[sweep] name", f"{name!r} must be a plain, non-empty file name")
+    if any(ord(c) < 32 or ord(c) == 127 for c in name):
+        raise ctx.fail("[sweep] name", f"{name!r} must not contain control characters "
+                                       "(newline, tab, NUL, ...): it names files and lines")
     description = ctx.string("[sweep] description", sweep.get("description", ""))
     base = ctx.string("[sweep] base", sweep.get("base", "default"))
     if base not in PRESETS:
@@ -431,15 +483,16 @@ def parse_spec(data: Mapping[str, Any], *, source: str = "<sweep>", default_name
         ctx.check_value(f"[params] {pname}", pname, x)
         params[pname] = x
 
+    grid_table = ctx.table("[grid]", data.get("grid", {}))
+    list_table = ctx.table("[list]", data.get("list", {}))
+    _check_sizes(ctx, grid_table, list_table)
     grid: list[Axis] = []
-    for pname, value in ctx.table("[grid]", data.get("grid", {})).items():
+    for pname, value in grid_table.items():
         claim("grid", pname, swept=True)
         grid.append(_grid_axis(ctx, pname, value))
-    if math.prod(len(a.values) for a in grid) > MAX_GRID_POINTS:
-        raise ctx.fail("[grid]", f"more than {MAX_GRID_POINTS} grid points")
 
     listed: list[Axis] = []
-    for pname, value in ctx.table("[list]", data.get("list", {})).items():
+    for pname, value in list_table.items():
         claim("list", pname, swept=True)
         key = f"[list] {pname}"
         if not isinstance(value, list) or not value:
@@ -468,6 +521,12 @@ def parse_spec(data: Mapping[str, Any], *, source: str = "<sweep>", default_name
     if samples and not ranges:
         raise ctx.fail("[random]", "'samples' is given but no parameter ranges")
 
+    n_settings = (math.prod(len(a.values) for a in grid)
+                  * (len(listed[0].values) if listed else 1) * (samples if ranges else 1))
+    if n_settings * runs >= MAX_RUN_IDS:
+        raise ctx.fail("[sweep] runs", f"{n_settings} settings x {runs} runs = "
+                                       f"{n_settings * runs:.3g} runs: more than the 2^64 run "
+                                       "ids of the engine's random streams; use fewer")
     return SweepSpec(model=model_name, seed=seed, runs=runs, params=params, task=task,
                      grid=tuple(grid), listed=tuple(listed), random=tuple(ranges),
                      samples=samples, name=name, description=description, base=base,
@@ -493,4 +552,11 @@ def with_overrides(spec: SweepSpec, *, samples: int | None = None, runs: int | N
         if not 0 <= seed < 2**63:
             raise UsageError(f"--seed={seed} must lie in 0..2**63-1")
         new["seed"] = seed
-    return replace(spec, **new) if new else spec
+    if not new:
+        return spec
+    out = replace(spec, **new)
+    if out.n_settings * out.runs >= MAX_RUN_IDS:
+        raise UsageError(f"{out.n_settings} settings x {out.runs} runs = "
+                         f"{out.n_settings * out.runs:.3g} runs: more than the 2^64 run ids of "
+                         "the engine's random streams; use fewer")
+    return out
