@@ -70,7 +70,8 @@ def test_grid_draw_matches_direct_inverse_cdf():
         w = np.exp(-((grid - center) ** 2) / (2 * sigma**2))
         expected = np.searchsorted(np.cumsum(w / w.sum()), u)
         got = np.array([kernel.draw_grid(vec, 0, center, sigma, x, -100.0, 5.0, 41) for x in u])
-        assert np.mean(got != expected) < 2e-3, (center, sigma)
+        # measured: none of the 4000 draws differs in any case (the draw is exact)
+        assert np.count_nonzero(got != expected) == 0, (center, sigma)
     # every weight underflows: the original's draw is the last grid point (+100)
     assert kernel.draw_grid(vec, 0, 1e6, 0.1, 0.3, -100.0, 5.0, 41) == 40
 
