@@ -104,7 +104,10 @@ def repo_files() -> list[Path]:
 
 
 def text_of(path: Path) -> str | None:
-    data = path.read_bytes()
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:  # a new, untracked file removed since it was listed
+        return None
     if b"\0" in data[:8192]:
         return None  # binary
     return data.decode("utf-8", errors="replace")
