@@ -1,0 +1,460 @@
+"""Routes, request schemas and the dashboard's WebSocket of ``engagerl serve`` (Starlette).
+
+=========================================  ============================================
+``POST /sessions``                         create: ``{"model", "preset" | "params" |
+                                           "experiment", "seed", ...}`` -> ``{"id",
+                                           "decision": {"action", "param"}, ...}``
+``GET /sessions``                          every session's summary
+``GET /sessions/{id}``                     one session's state (step, decision, beta, ...)
+``POST /sessions/{id}/act``                the pending decision (changes nothing)
+``POST /sessions/{id}/learn``              ``{"reward"}`` or ``{"yaws", "target_yaw"}``
+                                           [+ ``"step"``] -> ``{"decision", "step", ...}``
+``GET /sessions/{id}/trials?since=N``      the learned trials after step N (last 5000)
+``GET /sessions/{id}/agent-state``         the full agent state (OnlineAgent.from_state)
+``POST /sessions/{id}/checkpoint``         write the agent snapshot now
+``DELETE /sessions/{id}``                  delete the session and its files
+``GET /``, ``WS /ws``                      the dashboard and its live feed
+=========================================  ============================================
+
+A request body is JSON, validated with pydantic before anything runs: an unknown field, a
+wrong type, NaN, an infinite or out-of-range value is HTTP 422 ``{"error": one line}`` and
+the session is untouched. Errors: 401 (token), 404 (no such session), 409 (``step`` does not
+match: a retried step), 413 (body too large), 415 (not JSON), 507 (disk full; nothing
+learned).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import hmac
+import json
+import math
+from collections.abc import AsyncIterator, Awaitable, Callable, MutableMapping
+from dataclasses import dataclass, field
+from importlib import resources
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from starlette.applications import Starlette
+from starlette.concurrency import run_in_threadpool
+from starlette.middleware import Middleware
+from starlette.middleware.trustedhost import TrustedHostMiddleware
+from starlette.requests import Request
+from starlette.responses import FileResponse, JSONResponse, Response
+from starlette.routing import Mount, Route, WebSocketRoute
+from starlette.staticfiles import StaticFiles
+from starlette.websockets import WebSocket, WebSocketDisconnect
+
+from engagerl.errors import UsageError
+from engagerl.serve.sessions import (
+    Session,
+    SessionNotFound,
+    SessionStore,
+    StepConflict,
+    StorageFull,
+    Trial,
+    resolve_config,
+)
+
+MAX_BODY = 64 * 1024
+"""default request body limit (bytes); ``--max-body``"""
+MAX_YAWS = 2000
+"""most yaw samples in one trial"""
+YAW_LIMIT = 180.0
+"""yaw angles are degrees in [-180, 180]"""
+REWARD_LIMIT = 1e6
+SEED_MAX = 2**63 - 1
+
+Yaw = Annotated[float, Field(ge=-YAW_LIMIT, le=YAW_LIMIT)]
+
+
+class _Body(BaseModel):
+    # strict: "1" is not a number, 1.0 is not an integer, true is not a number;
+    # allow_inf_nan: NaN, Infinity and 1e999 are refused.
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+
+
+class HeadposeBody(_Body):
+    """Settings of the engagement estimator (engagerl.headpose.EngagementEstimator)."""
+
+    k: float | None = Field(None, gt=0, le=1e3)
+    width: float | None = Field(None, gt=0, le=1e3)
+    sigma_n: float | None = Field(None, ge=0, le=90)
+    noise_correction: bool | None = None
+    msd_reference: Literal["cube", "mean"] | None = None
+    mapping: Literal["dynamics", "instant"] | None = None
+    confidence: float | None = Field(None, gt=0, lt=1)
+    eta1: float | None = Field(None, ge=0, le=1)
+    eta2: float | None = Field(None, ge=0, le=1)
+    e0: float | None = Field(None, ge=-1e6, le=1e6)
+    e_min: float | None = Field(None, ge=-1e6, le=1e6)
+    e_max: float | None = Field(None, ge=-1e6, le=1e6)
+    lam: float | None = Field(None, ge=0, le=1)
+
+
+class CreateBody(_Body):
+    model: str | None = Field(None, max_length=64)
+    preset: str | None = Field(None, max_length=64)
+    params: dict[Annotated[str, Field(max_length=64)], float] | None = Field(None,
+                                                                            max_length=64)
+    experiment: str | None = Field(None, max_length=64)
+    seed: int = Field(0, ge=0, le=SEED_MAX)
+    n_actions: int | None = Field(None, ge=1, le=16)
+    sampling: Literal["grid", "continuous"] | None = None
+    cacla: bool = False
+    sigma_trend: bool | None = None
+    headpose: HeadposeBody | None = None
+    label: str = Field("", max_length=100)
+
+
+class LearnBody(_Body):
+    reward: float | None = Field(None, ge=-REWARD_LIMIT, le=REWARD_LIMIT)
+    yaws: list[Yaw] | None = Field(None, min_length=1, max_length=MAX_YAWS)
+    target_yaw: Yaw | None = None
+    step: int | None = Field(None, ge=0, le=SEED_MAX)
+
+    @model_validator(mode="after")
+    def _one_input(self) -> LearnBody:
+        if self.reward is not None and (self.yaws is not None or self.target_yaw is not None):
+            raise ValueError("give either 'reward' or 'yaws' with 'target_yaw', not both")
+        if self.reward is None and (self.yaws is None or self.target_yaw is None):
+            raise ValueError("give 'reward', or 'yaws' (degrees) with 'target_yaw' (degrees)")
+        return self
+
+
+class EmptyBody(_Body):
+    pass
+
+
+class BadRequest(Exception):
+    def __init__(self, status: int, message: str) -> None:
+        super().__init__(message)
+        self.status = status
+        self.message = message
+
+
+def validation_line(exc: ValidationError, schema: type[BaseModel]) -> str:
+    """One line for the first problem pydantic found, naming the field and what is valid."""
+    err = exc.errors(include_url=False)[0]
+    loc = ".".join(str(p) for p in err["loc"])
+    kind = err["type"]
+    if kind == "extra_forbidden":
+        return (f"unknown field {loc!r}; valid fields: {', '.join(schema.model_fields)}")
+    if kind == "json_invalid":
+        return f"the body is not valid JSON ({err.get('ctx', {}).get('error', err['msg'])})"
+    if kind in ("model_type", "model_attributes_type", "dict_type") and not err["loc"]:
+        return "the body must be a JSON object"
+    msg = str(err["msg"])
+    if msg.startswith("Value error, "):
+        msg = msg[len("Value error, "):]
+    got = err.get("input")
+    shown = "" if isinstance(got, (dict, list)) or got is None else f" (got {got!r})"
+    return f"{loc}: {msg}{shown}" if loc else msg
+
+
+def _parse(schema: type[BaseModel], body: bytes) -> Any:
+    try:
+        return schema.model_validate_json(body or b"{}")
+    except ValidationError as exc:
+        raise BadRequest(422, validation_line(exc, schema)) from None
+
+
+def _finite(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
+def _decision(s: Session) -> dict[str, Any]:
+    d = s.decision
+    return {"action": d.action, "param": d.param}
+
+
+# ---------------------------------------------------------------------------
+# The live feed: worker threads publish, the event loop fans out to each WebSocket.
+@dataclass(eq=False)
+class _Subscriber:
+    queue: asyncio.Queue[dict[str, Any] | None]
+    session: str | None = None
+
+
+@dataclass
+class Hub:
+    """Events for the dashboard: session created / deleted (everyone), trials (subscribers of
+    that session). A subscriber that falls 1000 events behind is disconnected."""
+
+    loop: asyncio.AbstractEventLoop | None = None
+    subscribers: set[_Subscriber] = field(default_factory=set)
+
+    def publish(self, event: dict[str, Any]) -> None:
+        loop = self.loop
+        if loop is None or loop.is_closed():
+            return
+        with contextlib.suppress(RuntimeError):  # the loop is shutting down
+            loop.call_soon_threadsafe(self._fan_out, event)
+
+    def _fan_out(self, event: dict[str, Any]) -> None:
+        sid = event.get("id") if event["type"] == "trial" else None
+        for sub in list(self.subscribers):
+            if sid is not None and sub.session != sid:
+                continue
+            try:
+                sub.queue.put_nowait(event)
+            except asyncio.QueueFull:
+                self.subscribers.discard(sub)
+                with contextlib.suppress(asyncio.QueueFull):
+                    sub.queue.put_nowait(None)
+
+
+# ---------------------------------------------------------------------------
+ASGIApp = Callable[[MutableMapping[str, Any], Callable[..., Awaitable[Any]],
+                    Callable[..., Awaitable[Any]]], Awaitable[None]]
+PUBLIC_PATHS = ("/", "/favicon.ico")
+
+
+class TokenAuth:
+    """Bearer-token check on every HTTP route but the page and its static files (the
+    WebSocket checks the token in its first message: browsers cannot set its headers)."""
+
+    def __init__(self, app: ASGIApp, token: str | None) -> None:
+        self.app = app
+        self.token = None if token is None else token.encode()
+
+    async def __call__(self, scope: MutableMapping[str, Any], receive: Any, send: Any) -> None:
+        if (self.token is not None and scope["type"] == "http"
+                and scope["path"] not in PUBLIC_PATHS
+                and not scope["path"].startswith("/static/")):
+            given = b""
+            for k, v in scope["headers"]:
+                if k == b"authorization":
+                    given = v
+            scheme, _, value = given.partition(b" ")
+            if scheme.lower() != b"bearer" or not hmac.compare_digest(value.strip(),
+                                                                      self.token):
+                await JSONResponse({"error": "missing or wrong bearer token: send the header "
+                                             "'Authorization: Bearer <token>' with the token "
+                                             "of the server's --token-file"},
+                                   status_code=401,
+                                   headers={"WWW-Authenticate": "Bearer"})(scope, receive,
+                                                                             send)
+                return
+        await self.app(scope, receive, send)
+
+
+def create_app(store: SessionStore, *, token: str | None = None, max_body: int = MAX_BODY,
+               allowed_hosts: list[str] | None = None) -> Starlette:
+    """The ASGI application over an opened :class:`SessionStore`.
+
+    ``token``: required bearer token (None: no check, for loopback). ``allowed_hosts``: the
+    Host header values accepted (DNS-rebinding guard; None: any)."""
+    hub = Hub()
+    store.on_trial = lambda s, t: hub.publish(_trial_event(s, t))
+    store.on_change = lambda what, s: hub.publish(
+        {"type": "session", "event": what, "id": s.id, "session": s.summary()})
+
+    async def read_body(request: Request) -> bytes:
+        length = request.headers.get("content-length")
+        if length is not None and length.isdigit() and int(length) > max_body:
+            raise BadRequest(413, f"request body of {length} bytes is over the limit of "
+                                  f"{max_body} (--max-body)")
+        chunks, total = [], 0
+        async for chunk in request.stream():
+            total += len(chunk)
+            if total > max_body:
+                raise BadRequest(413, f"request body is over the limit of {max_body} bytes "
+                                      "(--max-body)")
+            chunks.append(chunk)
+        body = b"".join(chunks)
+        ctype = request.headers.get("content-type", "")
+        if body.strip() and ctype.split(";")[0].strip().lower() != "application/json":
+            raise BadRequest(415, "send the body as JSON with the header "
+                                  "'Content-Type: application/json'")
+        return body
+
+    def session_of(request: Request) -> Session:
+        return store.get(request.path_params["sid"])
+
+    async def index(request: Request) -> Response:
+        return FileResponse(str(resources.files("engagerl.serve") / "static" / "index.html"),
+                            media_type="text/html")
+
+    async def list_sessions(request: Request) -> Response:
+        return JSONResponse({"sessions": [s.summary() for s in store]})
+
+    async def create(request: Request) -> Response:
+        b = _parse(CreateBody, await read_body(request))
+        hp = None if b.headpose is None else b.headpose.model_dump(exclude_none=True)
+
+        def work() -> dict[str, Any]:
+            cfg = resolve_config(model=b.model, preset=b.preset, params=b.params,
+                                 experiment=b.experiment, seed=b.seed, n_actions=b.n_actions,
+                                 sampling=b.sampling, cacla=b.cacla,
+                                 sigma_trend=b.sigma_trend, headpose=hp, label=b.label)
+            s = store.create(cfg)
+            with s.lock:
+                return {"id": s.id, "decision": _decision(s), "step": s.step,
+                        "beta": s.agent.beta, "sigma": s.agent.sigma}
+
+        return JSONResponse(await run_in_threadpool(work), status_code=201)
+
+    async def get_session(request: Request) -> Response:
+        s = session_of(request)
+        with s.lock:
+            return JSONResponse(s.details())
+
+    async def act(request: Request) -> Response:
+        _parse(EmptyBody, await read_body(request))
+        s = session_of(request)
+        with s.lock:
+            return JSONResponse({"decision": _decision(s), "step": s.step})
+
+    async def learn(request: Request) -> Response:
+        b = _parse(LearnBody, await read_body(request))
+        s = session_of(request)
+
+        def work() -> dict[str, Any]:
+            with s.lock:
+                t = s.learn(reward=b.reward, yaws=b.yaws, target_yaw=b.target_yaw,
+                            expect_step=b.step)
+                return {"decision": {"action": t.action, "param": t.param}, "step": t.step,
+                        "reward": t.reward, "e_hat": _finite(t.e_hat),
+                        "e_interval": ([t.e_hat_low, t.e_hat_high]
+                                       if math.isfinite(t.e_hat_low) else None),
+                        "beta": t.beta, "sigma": t.sigma}
+
+        return JSONResponse(await run_in_threadpool(work))
+
+    async def trials(request: Request) -> Response:
+        s = session_of(request)
+        try:
+            since = int(request.query_params.get("since", "-1"))
+        except ValueError:
+            raise BadRequest(422, "since must be a whole number of steps") from None
+        with s.lock:
+            return JSONResponse({"id": s.id, "trials": s.trials(since)})
+
+    async def agent_state(request: Request) -> Response:
+        s = session_of(request)
+        with s.lock:
+            return JSONResponse(s.agent.state())
+
+    async def checkpoint(request: Request) -> Response:
+        _parse(EmptyBody, await read_body(request))
+        s = session_of(request)
+
+        def work() -> dict[str, Any]:
+            with s.lock:
+                return {"id": s.id, "step": s.checkpoint()}
+
+        return JSONResponse(await run_in_threadpool(work))
+
+    async def delete(request: Request) -> Response:
+        sid = request.path_params["sid"]
+        store.get(sid)
+        await run_in_threadpool(store.delete, sid)
+        return JSONResponse({"deleted": sid})
+
+    async def feed(ws: WebSocket) -> None:
+        origin = ws.headers.get("origin")
+        if origin is not None and allowed_hosts is not None:
+            host = origin.split("://", 1)[-1].rsplit(":", 1)[0].strip("[]")
+            if host not in allowed_hosts:
+                await ws.close(code=1008)
+                return
+        await ws.accept()
+        if token is not None:
+            try:
+                first = json.loads(await asyncio.wait_for(ws.receive_text(), 10.0))
+                ok = hmac.compare_digest(str(first.get("token", "")).encode(),
+                                         token.encode())
+            except (asyncio.TimeoutError, ValueError, AttributeError, WebSocketDisconnect):
+                ok = False
+            if not ok:
+                with contextlib.suppress(RuntimeError):
+                    await ws.send_json({"type": "error", "error": "wrong or missing token"})
+                    await ws.close(code=1008)
+                return
+        sub = _Subscriber(asyncio.Queue(maxsize=1000))
+        hub.subscribers.add(sub)
+        await ws.send_json({"type": "sessions", "sessions": [s.summary() for s in store]})
+
+        async def sender() -> None:
+            while True:
+                event = await sub.queue.get()
+                if event is None:
+                    await ws.close(code=1013)
+                    return
+                await ws.send_json(event)
+
+        task = asyncio.create_task(sender())
+        try:
+            while True:
+                msg = json.loads(await ws.receive_text())
+                sid = msg.get("subscribe") if isinstance(msg, dict) else None
+                if isinstance(sid, str):
+                    try:
+                        s = store.get(sid)
+                    except SessionNotFound as exc:
+                        await ws.send_json({"type": "error", "error": str(exc)})
+                        continue
+                    with s.lock:
+                        sub.session = sid
+                        history = s.trials()
+                        summary = s.summary()
+                    await ws.send_json({"type": "history", "id": sid, "session": summary,
+                                        "trials": history})
+        except (WebSocketDisconnect, ValueError, RuntimeError):
+            pass
+        finally:
+            hub.subscribers.discard(sub)
+            task.cancel()
+
+    async def on_error(request: Request, exc: Exception) -> Response:
+        if isinstance(exc, BadRequest):
+            return JSONResponse({"error": exc.message}, status_code=exc.status)
+        if isinstance(exc, SessionNotFound):
+            return JSONResponse({"error": str(exc.args[0])}, status_code=404)
+        if isinstance(exc, StepConflict):
+            return JSONResponse({"error": str(exc)}, status_code=409)
+        if isinstance(exc, UsageError):
+            return JSONResponse({"error": str(exc)}, status_code=422)
+        if isinstance(exc, StorageFull):
+            return JSONResponse({"error": exc.strerror}, status_code=507)
+        raise exc
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: Starlette) -> AsyncIterator[None]:
+        hub.loop = asyncio.get_running_loop()
+        yield
+        hub.loop = None
+
+    sid = "{sid:str}"
+    routes = [
+        Route("/", index),
+        Route("/sessions", list_sessions, methods=["GET"]),
+        Route("/sessions", create, methods=["POST"]),
+        Route(f"/sessions/{sid}", get_session, methods=["GET"]),
+        Route(f"/sessions/{sid}", delete, methods=["DELETE"]),
+        Route(f"/sessions/{sid}/act", act, methods=["POST"]),
+        Route(f"/sessions/{sid}/learn", learn, methods=["POST"]),
+        Route(f"/sessions/{sid}/trials", trials, methods=["GET"]),
+        Route(f"/sessions/{sid}/agent-state", agent_state, methods=["GET"]),
+        Route(f"/sessions/{sid}/checkpoint", checkpoint, methods=["POST"]),
+        WebSocketRoute("/ws", feed),
+        Mount("/static", app=StaticFiles(packages=[("engagerl.serve", "static")]),
+              name="static"),
+    ]
+    middleware = [Middleware(TokenAuth, token=token)]
+    if allowed_hosts is not None:
+        middleware.insert(0, Middleware(TrustedHostMiddleware, allowed_hosts=allowed_hosts))
+    handlers: dict[Any, Callable[..., Any]] = {
+        BadRequest: on_error, SessionNotFound: on_error, StepConflict: on_error,
+        UsageError: on_error, StorageFull: on_error}
+    app = Starlette(routes=routes, middleware=middleware, exception_handlers=handlers,
+                    lifespan=lifespan)
+    app.state.hub = hub
+    app.state.store = store
+    return app
+
+
+def _trial_event(s: Session, t: Trial) -> dict[str, Any]:
+    return {"type": "trial", "id": s.id, "trial": t.to_json()}

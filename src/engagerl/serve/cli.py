@@ -1,0 +1,136 @@
+"""The ``engagerl serve`` subcommand (registered by engagerl.cli).
+
+This module imports only the standard library at the top, so ``engagerl --help`` works
+without the ``serve`` extra; the command itself then says in one line what to install.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ipaddress
+import os
+import socket
+import stat
+import sys
+from pathlib import Path
+
+from engagerl.errors import UsageError
+
+DEFAULT_HOST = "127.0.0.1"
+DEFAULT_PORT = 8750
+LOOPBACK_NAMES = ("localhost",)
+
+
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = subparsers.add_parser(
+        "serve", help="serve online agents over HTTP + WebSocket, with a live dashboard",
+        description="Hold named agent sessions for a robot in another process: create, act, "
+                    "learn (a reward, or a trial's head-yaw samples), state, checkpoint, "
+                    "delete. Every acknowledged learn is on disk before the reply; started "
+                    "again on the same --state-dir, the server continues every session "
+                    "exactly. The dashboard is at http://HOST:PORT/. See docs/robot.md, "
+                    "'Serving the agent'. Needs the 'serve' extra.")
+    p.add_argument("--state-dir", required=True, metavar="DIR",
+                   help="directory of the sessions' configurations, logs and snapshots "
+                        "(created if missing; one server per directory)")
+    p.add_argument("--host", default=DEFAULT_HOST,
+                   help=f"address to bind (default {DEFAULT_HOST}, this machine only); any "
+                        "other address needs --token-file")
+    p.add_argument("--port", type=int, default=DEFAULT_PORT,
+                   help=f"TCP port (default {DEFAULT_PORT}; 0: a free port, printed)")
+    p.add_argument("--token-file", default=None, metavar="FILE",
+                   help="file holding the bearer token that every request must carry "
+                        "('Authorization: Bearer TOKEN'); at least 16 characters; the file "
+                        "must not be readable by other users")
+    p.add_argument("--max-body", type=int, default=None, metavar="BYTES",
+                   help="largest request body accepted (default 65536)")
+    p.add_argument("--max-sessions", type=int, default=1000, metavar="N",
+                   help="most sessions held at once (default 1000)")
+    p.add_argument("--snapshot-every", type=int, default=1000, metavar="STEPS",
+                   help="write each session's agent snapshot every STEPS learned steps, to "
+                        "shorten a restart (default 1000; 0: only on checkpoint and shutdown; "
+                        "the log alone already makes every step durable)")
+    p.set_defaults(handler=cmd_serve)
+
+
+def is_loopback(host: str) -> bool:
+    if host in LOOPBACK_NAMES:
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def read_token(path: str) -> str:
+    """The token in ``path`` (surrounding whitespace dropped), refusing weak or exposed ones."""
+    p = Path(path)
+    if not p.is_file():
+        raise UsageError(f"--token-file {path} does not exist or is not a file")
+    mode = p.stat().st_mode
+    if mode & (stat.S_IRGRP | stat.S_IROTH | stat.S_IWGRP | stat.S_IWOTH):
+        raise UsageError(f"--token-file {path} is readable or writable by other users; "
+                         f"run: chmod 600 {path}")
+    try:
+        token = p.read_text(encoding="utf-8").strip()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UsageError(f"cannot read --token-file {path}: {exc}") from None
+    if len(token) < 16 or any(c.isspace() for c in token) or not token.isprintable():
+        raise UsageError(f"--token-file {path} must hold one token of at least 16 printable "
+                         "characters without spaces, e.g. the output of: python3 -c "
+                         "'import secrets; print(secrets.token_urlsafe(32))'")
+    return token
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    try:
+        import pydantic  # noqa: F401
+        import starlette  # noqa: F401
+        import uvicorn
+    except ImportError as exc:
+        raise UsageError(f"engagerl serve needs the 'serve' extra (missing {exc.name!r}); "
+                         "install it with: pip install 'engagerl[serve]'") from None
+    from engagerl.io import check_output_dir
+    from engagerl.serve.app import MAX_BODY, create_app
+    from engagerl.serve.sessions import SessionStore
+
+    if not 0 <= args.port <= 65535:
+        raise UsageError(f"--port {args.port} must lie in 0..65535")
+    for name in ("max_sessions", "max_body"):
+        v = getattr(args, name)
+        if v is not None and v < 1:
+            raise UsageError(f"--{name.replace('_', '-')} must be >= 1")
+    if args.snapshot_every < 0:
+        raise UsageError("--snapshot-every must be >= 0")
+    token = read_token(args.token_file) if args.token_file else None
+    loopback = is_loopback(args.host)
+    if not loopback and token is None:
+        raise UsageError(f"--host {args.host} is reachable from other machines: give "
+                         "--token-file FILE (a bearer token), or bind 127.0.0.1")
+    check_output_dir(args.state_dir, what="--state-dir")
+    try:
+        family = socket.AF_INET6 if ":" in args.host else socket.AF_INET
+        sock = socket.socket(family, socket.SOCK_STREAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind((args.host, args.port))
+    except OSError as exc:
+        raise UsageError(f"cannot listen on {args.host}:{args.port}: {exc.strerror}") from None
+    store = SessionStore(args.state_dir, snapshot_every=args.snapshot_every,
+                         max_sessions=args.max_sessions)
+    # Without a token, only requests that name this machine are served: a web page elsewhere
+    # cannot reach the server through a DNS name that resolves to 127.0.0.1.
+    hosts = ["127.0.0.1", "localhost", "::1"] if loopback and token is None else None
+    with store:
+        app = create_app(store, token=token, max_body=args.max_body or MAX_BODY,
+                         allowed_hosts=hosts)
+        sock.listen(128)
+        port = sock.getsockname()[1]
+        shown = f"[{args.host}]" if ":" in args.host else args.host
+        print(f"engagerl serve: {len(store)} session(s) from {args.state_dir}; listening on "
+              f"http://{shown}:{port}/ (pid {os.getpid()})", flush=True)
+        config = uvicorn.Config(app, log_level="warning", access_log=False,
+                                timeout_graceful_shutdown=5, lifespan="on")
+        server = uvicorn.Server(config)
+        server.run(sockets=[sock])
+    print("engagerl serve: stopped; sessions saved", file=sys.stderr, flush=True)
+    return 0

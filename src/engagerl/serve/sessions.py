@@ -1,0 +1,574 @@
+"""Durable agent sessions: what ``engagerl serve`` holds, without any web code.
+
+A session is an :class:`~engagerl.agent.OnlineAgent` (and, for head-pose input, an
+:class:`~engagerl.headpose.EngagementEstimator`) with a directory of its own under the state
+directory::
+
+    STATE_DIR/sessions/ID/session.json   its configuration (written once, durably)
+    STATE_DIR/sessions/ID/log.csv        one line per learned trial (engagerl.sessionlog)
+    STATE_DIR/sessions/ID/agent.json     a snapshot of the agent (OnlineAgent.save)
+
+The log is the write-ahead record, as in a database: :meth:`Session.learn` appends the trial
+and fsyncs it before it returns, so an acknowledged step is on disk whatever happens next.
+The snapshot is written every ``snapshot_every`` steps (and on :meth:`Session.checkpoint` and
+at shutdown) only to shorten the restart: :meth:`SessionStore.open` loads the snapshot and
+learns the logged rewards that follow it, checking that each gives the logged decision, which
+is the decision sequence of the uninterrupted session bit for bit (the agent is deterministic
+given its seed and rewards).
+
+A failed write (a full disk) leaves the session as it was: the log is cut back to its length
+before the trial, the in-memory agent is rebuilt from disk, and :class:`StorageFull` is raised
+(the server answers 507).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import errno
+import json
+import math
+import os
+import re
+import secrets
+import shutil
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from engagerl.agent import Decision, OnlineAgent
+from engagerl.errors import UsageError
+from engagerl.headpose import EngagementEstimator
+from engagerl.io import DirLock, atomic_open, fsync_dir
+from engagerl.sessionlog import SessionLog, agent_record, read_session_log
+from engagerl.task import TaskConfig
+from engagerl.task import reward as task_reward
+
+SESSION_FORMAT = "engagerl-serve-session"
+SESSION_VERSION = 1
+ID_RE = re.compile(r"^[A-Za-z0-9_-]{22}$")
+"""A session id: 16 random bytes from :mod:`secrets`, URL-safe base64 (22 characters)."""
+HISTORY = 5000
+"""trials kept in memory per session for the dashboard and ``GET .../trials``"""
+DISK_ERRORS = (errno.ENOSPC, errno.EDQUOT, errno.EIO, errno.EROFS)
+
+
+class SessionNotFound(LookupError):
+    """No session with this id (HTTP 404)."""
+
+
+class StorageFull(OSError):
+    """A write failed for lack of space (or a failing disk); nothing was changed (HTTP 507)."""
+
+
+class StepConflict(ValueError):
+    """The client's ``step`` is not the session's: a retry of an applied step (HTTP 409)."""
+
+
+@dataclass(frozen=True)
+class HeadposeSettings:
+    """How raw yaw samples become the engagement estimate e_hat and the reward.
+
+    The fields are those of :class:`~engagerl.headpose.EngagementEstimator`, plus ``lam``,
+    the weight of the change of e_hat in the reward (the task's reward of docs/model.md,
+    "Task", with e_hat in place of e)."""
+
+    k: float
+    width: float
+    sigma_n: float
+    noise_correction: bool
+    msd_reference: str
+    mapping: str
+    confidence: float
+    eta1: float
+    eta2: float
+    e0: float
+    e_min: float
+    e_max: float
+    lam: float
+
+    @classmethod
+    def from_task(cls, task: TaskConfig, confidence: float = 0.95) -> HeadposeSettings:
+        est = EngagementEstimator.from_task(task)
+        return cls(k=est.k, width=est.width, sigma_n=est.sigma_n,
+                   noise_correction=est.noise_correction, msd_reference=est.msd_reference,
+                   mapping=est.mapping, confidence=confidence, eta1=est.eta1, eta2=est.eta2,
+                   e0=est.e0, e_min=est.e_min, e_max=est.e_max, lam=task.lam)
+
+    def estimator(self) -> EngagementEstimator:
+        kw = asdict(self)
+        kw.pop("lam")
+        return EngagementEstimator(**kw)
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    """Everything a session was created with: ``OnlineAgent(model, params, preset=preset,
+    seed=seed, ...)`` is its agent (``params``: the values that differ from the preset)."""
+
+    model: str
+    params: dict[str, float]
+    seed: int
+    preset: str = "default"
+    experiment: str | None = None
+    n_actions: int = 6
+    sampling: str = "grid"
+    param_min: float = -100.0
+    param_max: float = 100.0
+    grid_step: float = 5.0
+    cacla: bool = False
+    sigma_trend: bool = False
+    headpose: HeadposeSettings | None = None
+    label: str = ""
+
+    def new_agent(self) -> OnlineAgent:
+        return OnlineAgent(self.model, self.params, preset=self.preset, seed=self.seed,
+                           n_actions=self.n_actions,
+                           sampling=self.sampling, param_min=self.param_min,
+                           param_max=self.param_max, grid_step=self.grid_step,
+                           cacla=self.cacla, sigma_trend=self.sigma_trend)
+
+    def to_json(self) -> dict[str, Any]:
+        d = asdict(self)
+        return d
+
+    @classmethod
+    def from_json(cls, d: Mapping[str, Any]) -> SessionConfig:
+        names = {f.name for f in fields(cls)}
+        kw = {k: v for k, v in d.items() if k in names}
+        if kw.get("headpose") is not None:
+            kw["headpose"] = HeadposeSettings(**kw["headpose"])
+        return cls(**kw)
+
+
+def resolve_config(*, model: str | None, preset: str | None, params: Mapping[str, float] | None,
+                   experiment: str | None, seed: int, n_actions: int | None,
+                   sampling: str | None, cacla: bool, sigma_trend: bool | None,
+                   headpose: Mapping[str, Any] | None, label: str = "") -> SessionConfig:
+    """A session's configuration from a create request (one line on any mistake).
+
+    ``experiment`` names a head-pose experiment configuration (``engagerl reproduce``'s, e.g.
+    ``calibrated``): its model, agent parameters, sigma rule, action count, sampling and
+    head-pose estimator; ``params`` and ``headpose`` then override single values."""
+    task = TaskConfig()
+    if experiment is not None:
+        from engagerl.experiments.configs import get_config
+
+        if model is not None or preset is not None:
+            raise UsageError("give either 'experiment' or 'model'/'preset', not both")
+        from engagerl.models import get_model
+
+        exp = get_config(experiment)
+        model_name = exp.model
+        uses = get_model(model_name).uses  # the others have no effect on this model
+        chosen = {k: v for k, v in exp.params().items() if k in uses}
+        task = exp.task([exp.mu_base])
+        trend = exp.agent_options().sigma_trend if sigma_trend is None else sigma_trend
+    else:
+        if model is None:
+            raise UsageError("'model' is required (or 'experiment'); valid models: "
+                             + ", ".join(_model_names()))
+        from engagerl.models import get_model
+
+        model_name = get_model(model).name
+        chosen = {}
+        trend = bool(sigma_trend)
+    chosen.update({k: float(v) for k, v in (params or {}).items()})
+    n = task.n_actions if n_actions is None else n_actions
+    samp = task.sampling if sampling is None else sampling
+    hp = HeadposeSettings.from_task(task)
+    if headpose:
+        unknown = sorted(set(headpose) - {f.name for f in fields(HeadposeSettings)})
+        if unknown:
+            raise UsageError(f"unknown head-pose setting(s) {', '.join(unknown)}")
+        hp = HeadposeSettings(**{**asdict(hp), **headpose})
+    hp.estimator()  # checks the settings
+    if not hp.e_min < hp.e_max:
+        raise UsageError("head-pose settings need e_min < e_max")
+    cfg = SessionConfig(model=model_name, params=chosen, seed=seed, preset=preset or "default",
+                        experiment=experiment, n_actions=n, sampling=samp,
+                        param_min=task.param_min, param_max=task.param_max,
+                        grid_step=task.grid_step, cacla=cacla, sigma_trend=trend,
+                        headpose=hp, label=label)
+    cfg.new_agent()  # checks the parameters and the options, with the agent's own messages
+    return cfg
+
+
+def _model_names() -> list[str]:
+    from engagerl.models import MODELS
+
+    return list(MODELS)
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One row of a session's log (row 0: the first decision), as the dashboard plots it."""
+
+    step: int
+    time: float
+    prev_action: int
+    prev_param: float
+    reward: float
+    action: int
+    param: float
+    beta: float
+    sigma: float
+    meta: float
+    e_hat: float
+    e_hat_low: float
+    e_hat_high: float
+    target_yaw: float
+
+    @classmethod
+    def of(cls, row: Mapping[str, Any]) -> Trial:
+        """From a log record (numbers) or a row read back (text; empty = not estimated)."""
+        kw: dict[str, Any] = {}
+        for f in fields(cls):
+            v = row.get(f.name)
+            if f.name in ("step", "prev_action", "action"):
+                kw[f.name] = int(v)  # type: ignore[arg-type]
+            else:
+                kw[f.name] = math.nan if v is None or v == "" else float(v)
+        return cls(**kw)
+
+    def to_json(self) -> dict[str, Any]:
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                for k, v in asdict(self).items()}
+
+
+@dataclass
+class Session:
+    """One agent, its estimator, its files; every method is called with :attr:`lock` held."""
+
+    id: str
+    directory: Path
+    config: SessionConfig
+    created: float
+    agent: OnlineAgent
+    estimator: EngagementEstimator | None
+    log: SessionLog
+    snapshot_every: int
+    snapshot_step: int = 0
+    history: deque[Trial] = field(default_factory=lambda: deque(maxlen=HISTORY))
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    on_trial: Callable[[Session, Trial], None] | None = None
+
+    # -- the files ---------------------------------------------------------------------
+    @property
+    def log_path(self) -> Path:
+        return self.directory / "log.csv"
+
+    @property
+    def snapshot_path(self) -> Path:
+        return self.directory / "agent.json"
+
+    @property
+    def decision(self) -> Decision:
+        d = self.agent.decision
+        assert d is not None  # a session takes its first decision when it is created
+        return d
+
+    @property
+    def step(self) -> int:
+        return self.agent.step
+
+    @property
+    def e_hat(self) -> float:
+        """the engagement estimate (e0 until a trial brings yaw samples)"""
+        return math.nan if self.estimator is None else self.estimator.e_hat
+
+    # -- learning ----------------------------------------------------------------------
+    def learn(self, reward: float | None = None, yaws: Sequence[float] | None = None,
+              target_yaw: float | None = None, expect_step: int | None = None) -> Trial:
+        """Learn one trial (a reward, or yaw samples and the pointed target's yaw), log it
+        durably, take the next decision. Raises :class:`StepConflict` (nothing done) when
+        ``expect_step`` is given and is not :attr:`step`; :class:`StorageFull` (nothing
+        done) when the log cannot be written."""
+        if expect_step is not None and expect_step != self.step:
+            raise StepConflict(f"this session has learned {self.step} steps, the request "
+                               f"says {expect_step}: it was already applied, or a step is "
+                               "missing; GET the session for its current decision")
+        executed = self.decision
+        est = self.estimator
+        e_hat: float | None = None
+        interval: tuple[float, float] | None = None
+        if yaws is not None:
+            hp = self.config.headpose
+            if target_yaw is None or est is None or hp is None:
+                raise UsageError("'yaws' needs 'target_yaw'")
+            est = copy.copy(est)  # the session's estimator moves only once the trial is logged
+            e_prev = est.e_hat
+            e_hat = est.update(yaws, target_yaw)
+            interval = est.interval
+            # the task's reward (docs/model.md, "Task") with the estimate in place of e
+            reward = float(task_reward(e_hat, e_prev, hp.lam, hp.e_min, hp.e_max))
+        if reward is None:
+            raise UsageError("give 'reward', or 'yaws' and 'target_yaw'")
+        self.agent.learn(reward)
+        record = agent_record(self.agent, executed, reward, e_hat=e_hat, interval=interval,
+                              target_yaw=target_yaw, yaws=yaws)
+        try:
+            self.log.append(record)  # on disk when it returns; on failure the log is as before
+        except OSError as exc:
+            self._restore_agent()
+            raise _storage_error(exc, "the trial was not learned") from exc
+        except BaseException:
+            self._restore_agent()
+            raise
+        self.estimator = est
+        trial = Trial.of(record)
+        self.history.append(trial)
+        if self.snapshot_every and self.step - self.snapshot_step >= self.snapshot_every:
+            # Only a shortcut for the restart: the log already holds the step.
+            with contextlib.suppress(OSError):
+                self.checkpoint()
+        if self.on_trial is not None:
+            self.on_trial(self, trial)
+        return trial
+
+    def _restore_agent(self) -> None:
+        """Back to the last logged step: the snapshot, then the logged rewards after it."""
+        self.agent = _replay(self.directory, self.config, self.directory.name)[0]
+
+    def checkpoint(self) -> int:
+        """Write the agent snapshot now (atomic, fsynced); returns its step."""
+        try:
+            self.agent.save(self.snapshot_path)
+        except OSError as exc:
+            raise _storage_error(exc, "the snapshot was not written (the old one is intact)"
+                                 ) from exc
+        self.snapshot_step = self.step
+        return self.step
+
+    def close(self) -> None:
+        with contextlib.suppress(OSError):
+            self.log.close()
+
+    # -- what clients see --------------------------------------------------------------
+    def summary(self) -> dict[str, Any]:
+        d = self.decision
+        return {"id": self.id, "label": self.config.label, "model": self.config.model,
+                "preset": None if self.config.experiment else self.config.preset,
+                "experiment": self.config.experiment, "params": self.agent.params,
+                "seed": self.config.seed, "created": self.created, "step": self.step,
+                "decision": {"action": d.action, "param": d.param},
+                "beta": self.agent.beta, "sigma": self.agent.sigma,
+                "e_hat": _none_if_nan(self.e_hat), "snapshot_step": self.snapshot_step}
+
+    def details(self) -> dict[str, Any]:
+        out = self.summary()
+        out["config"] = self.config.to_json()
+        out["q_values"] = self.agent.q_values.tolist()
+        out["probabilities"] = self.agent.probabilities.tolist()
+        out["actor_outputs"] = self.agent.actor_outputs.tolist()
+        out["meta"] = self.agent.meta
+        return out
+
+    def trials(self, since: int = -1) -> list[dict[str, Any]]:
+        """The rows kept in memory after step ``since`` (default: all, row 0 included)."""
+        return [t.to_json() for t in self.history if t.step > since]
+
+
+def _none_if_nan(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
+def _storage_error(exc: OSError, what: str) -> OSError:
+    if exc.errno in DISK_ERRORS:
+        reason = {errno.ENOSPC: "no space left on the device",
+                  errno.EDQUOT: "disk quota exceeded", errno.EROFS: "read-only file system",
+                  }.get(exc.errno, "input/output error")
+        return StorageFull(exc.errno, f"state directory: {reason} ({what}); free space and "
+                                      "send the same request again")
+    return exc
+
+
+def _write_json_durable(path: Path, obj: Mapping[str, Any]) -> None:
+    with atomic_open(path, durable=True) as fh:
+        json.dump(obj, fh, allow_nan=False, indent=1)
+        fh.write("\n")
+
+
+def _replay(directory: Path, cfg: SessionConfig, sid: str
+            ) -> tuple[OnlineAgent, int, list[dict[str, str]]]:
+    """(agent at the log's last step, the snapshot's step, the log's rows): the snapshot,
+    then each logged reward after it, checked against the logged decision."""
+    snap = directory / "agent.json"
+    agent = OnlineAgent.load(snap) if snap.exists() else cfg.new_agent()
+    if agent.decision is None:
+        agent.act()
+    snapshot_step = agent.step
+    log_path = directory / "log.csv"
+    rows = read_session_log(log_path) if log_path.exists() else []
+    last = int(rows[-1]["step"]) if rows else 0
+    if last < snapshot_step:
+        raise UsageError(f"session {sid}: its snapshot (step {snapshot_step}) is ahead of "
+                         f"its log (step {last})")
+    for row in rows:
+        t = Trial.of(row)
+        if t.step <= snapshot_step:
+            continue
+        if t.step != agent.step + 1:
+            raise UsageError(f"session {sid}: log step {t.step} follows step {agent.step}")
+        d = agent.learn(t.reward)
+        if (d.action, d.param) != (t.action, t.param):
+            raise UsageError(f"session {sid}: replaying step {t.step} gives decision "
+                             f"({d.action}, {d.param!r}), the log says ({t.action}, "
+                             f"{t.param!r})")
+    return agent, snapshot_step, rows
+
+
+def _load_session(directory: Path, snapshot_every: int) -> Session:
+    """A session from its directory (see the module docstring); one line if it is damaged."""
+    sid = directory.name
+    try:
+        meta = json.loads((directory / "session.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise UsageError(f"session {sid}: cannot read session.json ({exc})") from None
+    if meta.get("format") != SESSION_FORMAT or meta.get("version") != SESSION_VERSION:
+        raise UsageError(f"{directory / 'session.json'} is not a session file of version "
+                         f"{SESSION_VERSION}")
+    cfg = SessionConfig.from_json(meta["config"])
+    # Open (and so recover: a partial last line is cut) the log before reading it.
+    log = SessionLog(directory / "log.csv")
+    try:
+        if log.rows == 0:  # row 0: the first decision (a crash may have come before it)
+            first = cfg.new_agent()
+            first.act()
+            log.append(agent_record(first, None, None))
+        agent, snapshot_step, rows = _replay(directory, cfg, sid)
+    except BaseException:
+        log.close()
+        raise
+    history: deque[Trial] = deque((Trial.of(r) for r in rows), maxlen=HISTORY)
+    est = cfg.headpose.estimator() if cfg.headpose is not None else None
+    if est is not None:
+        estimated = [t.e_hat for t in history if math.isfinite(t.e_hat)]
+        if estimated:
+            est.e_hat = estimated[-1]
+        else:
+            for row in reversed(rows):  # older than the history kept in memory
+                if row.get("e_hat"):
+                    est.e_hat = float(row["e_hat"])
+                    break
+    return Session(id=sid, directory=directory, config=cfg, created=float(meta["created"]),
+                   agent=agent, estimator=est, log=log, snapshot_every=snapshot_every,
+                   snapshot_step=snapshot_step, history=history)
+
+
+class SessionStore:
+    """The sessions of one state directory (held with a lock: one server per directory)."""
+
+    def __init__(self, state_dir: str | os.PathLike[str], *, snapshot_every: int = 1000,
+                 max_sessions: int = 1000) -> None:
+        self.root = Path(state_dir)
+        self.snapshot_every = snapshot_every
+        self.max_sessions = max_sessions
+        self._lock = DirLock(self.root, what="--state-dir")
+        self._sessions: dict[str, Session] = {}
+        self._guard = threading.Lock()
+        self.on_trial: Callable[[Session, Trial], None] | None = None
+        self.on_change: Callable[[str, Session], None] | None = None
+
+    @property
+    def sessions_dir(self) -> Path:
+        return self.root / "sessions"
+
+    def open(self) -> SessionStore:
+        """Take the directory's lock and load every session in it."""
+        self._lock.acquire()
+        try:
+            self.sessions_dir.mkdir(parents=True, exist_ok=True)
+            for entry in sorted(self.sessions_dir.iterdir()):
+                if entry.name.startswith(".") and entry.is_dir():
+                    # a create or a delete that a crash interrupted: never acknowledged
+                    shutil.rmtree(entry, ignore_errors=True)
+                    continue
+                if ID_RE.match(entry.name) and (entry / "session.json").exists():
+                    s = _load_session(entry, self.snapshot_every)
+                    s.on_trial = self._trial
+                    self._sessions[s.id] = s
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def close(self) -> None:
+        """Snapshot every session (best effort: the logs hold every step) and unlock."""
+        for s in list(self._sessions.values()):
+            with s.lock:
+                if s.step != s.snapshot_step:
+                    with contextlib.suppress(OSError):
+                        s.checkpoint()
+                s.close()
+        self._sessions.clear()
+        self._lock.release()
+
+    def __enter__(self) -> SessionStore:
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _trial(self, session: Session, trial: Trial) -> None:
+        if self.on_trial is not None:
+            self.on_trial(session, trial)
+
+    # -- sessions ----------------------------------------------------------------------
+    def __len__(self) -> int:
+        return len(self._sessions)
+
+    def __iter__(self) -> Iterator[Session]:
+        return iter(list(self._sessions.values()))
+
+    def get(self, sid: str) -> Session:
+        s = self._sessions.get(sid) if ID_RE.match(sid) else None
+        if s is None:
+            raise SessionNotFound(f"no session {sid!r} (it was deleted, or never created on "
+                                  "this state directory)")
+        return s
+
+    def create(self, config: SessionConfig) -> Session:
+        """A new session, durable on return: its directory, configuration and first decision."""
+        with self._guard:
+            if len(self._sessions) >= self.max_sessions:
+                raise UsageError(f"this server holds its maximum of {self.max_sessions} "
+                                 "sessions (--max-sessions); delete one first")
+            sid = secrets.token_urlsafe(16)
+            final = self.sessions_dir / sid
+            tmp = self.sessions_dir / f".new-{sid}"
+            try:
+                tmp.mkdir()
+                _write_json_durable(tmp / "session.json", {
+                    "format": SESSION_FORMAT, "version": SESSION_VERSION,
+                    "created": time.time(), "config": config.to_json()})
+                fsync_dir(tmp)
+                os.rename(tmp, final)
+                fsync_dir(self.sessions_dir)
+                s = _load_session(final, self.snapshot_every)
+            except OSError as exc:
+                shutil.rmtree(tmp, ignore_errors=True)
+                shutil.rmtree(final, ignore_errors=True)
+                raise _storage_error(exc, "the session was not created") from exc
+            s.on_trial = self._trial
+            self._sessions[sid] = s
+        if self.on_change is not None:
+            self.on_change("created", s)
+        return s
+
+    def delete(self, sid: str) -> None:
+        """Remove a session and its files (a crash midway leaves it whole or gone)."""
+        s = self.get(sid)
+        with self._guard, s.lock:
+            trash = self.sessions_dir / f".deleted-{sid}"
+            os.rename(s.directory, trash)
+            fsync_dir(self.sessions_dir)
+            s.close()
+            del self._sessions[sid]
+            shutil.rmtree(trash, ignore_errors=True)
+        if self.on_change is not None:
+            self.on_change("deleted", s)
