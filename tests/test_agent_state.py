@@ -83,8 +83,10 @@ CASES = list(_cases())
 def _new(kw: dict) -> OnlineAgent:
     kw = dict(kw)
     model = kw.pop("model")
-    return OnlineAgent(model, preset="tcds-best" if model in MODELS else "default", seed=7,
-                       **kw)
+    try:  # the fitted parameters where the original has them (the seven models)
+        return OnlineAgent(model, preset="tcds-best", seed=7, **kw)
+    except UsageError:
+        return OnlineAgent(model, preset="default", seed=7, **kw)
 
 
 def _state_text(agent: OnlineAgent) -> str:

@@ -188,6 +188,11 @@ class OnlineAgent:
         return float(self._sc[kernel.C_M1])
 
     @property
+    def meta2(self) -> float:
+        """the meta-parameter m2 of model meta-2"""
+        return float(self._sc[kernel.C_M2])
+
+    @property
     def step(self) -> int:
         """Steps learned so far (calls of :meth:`learn` since the start or :meth:`reset`)."""
         return self.steps
@@ -267,13 +272,22 @@ class OnlineAgent:
     def _from_state(cls, state: Mapping[str, Any]) -> OnlineAgent:
         cfg = state["config"]
         params = {k: _dec(v) for k, v in state["params"].items()}
-        agent = cls(state["model"], params, seed=int(cfg["seed"]),
+        model = get_model(state["model"])
+        check_params(params)
+        # The constructor takes only the parameters the model reads (a preset may give the
+        # others values too); the saved dict is put back whole below.
+        agent = cls(model.name, {k: v for k, v in params.items() if k in model.uses},
+                    seed=int(cfg["seed"]),
                     n_actions=int(cfg["n_actions"]),
                     n_features=None if cfg["n_features"] is None else int(cfg["n_features"]),
                     sampling=str(cfg["sampling"]), param_min=_dec(cfg["param_min"]),
                     param_max=_dec(cfg["param_max"]), grid_step=_dec(cfg["grid_step"]),
                     cacla=_flag(cfg["cacla"]), sigma2q_init=_dec(cfg["sigma2q_init"]),
                     sigma_trend=_flag(cfg["sigma_trend"]))
+        if set(params) != set(agent.params):
+            raise UsageError(f"agent state's parameters must be {', '.join(agent.params)}")
+        agent.params = params
+        agent._p = param_matrix(params, 1)[0]
         lr = state["learners"]
         scalars = lr["scalars"]
         if set(scalars) != set(SCALAR_NAMES):

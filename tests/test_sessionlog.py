@@ -1,0 +1,258 @@
+"""The session log: durable appends, recovery after a crash, replay of a session."""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import random
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+from engagerl.agent import OnlineAgent
+from engagerl.cli import main
+from engagerl.errors import UsageError
+from engagerl.sessionlog import COLUMNS, SessionLog, agent_record, iter_list, read_session_log
+
+
+def _reward(d, t):
+    best = (t // 10) % 6 + 1
+    return (1.0 if d.action == best else -0.2) - abs(d.param - 8.0 * best) / 80.0
+
+
+def _session(path, model="meta", steps=120, **kw):
+    agent = OnlineAgent(model, preset="tcds-best", seed=11, **kw)
+    agent.act()
+    with SessionLog(path) as log:
+        log.append(agent_record(agent, None, None, time=0.0))
+        for t in range(steps):
+            executed = agent.decision
+            r = _reward(executed, t)
+            agent.learn(r)
+            log.append(agent_record(agent, executed, r, time=t + 1.0, e_hat=5.0 + t / 100,
+                                    interval=(4.0, 6.0), target_yaw=-10.0,
+                                    yaws=[-10.5, -9.25, -10.0]))
+    return agent
+
+
+@pytest.mark.parametrize("model,kw,flags", [
+    ("meta", {}, []),
+    ("meta", {"sigma_trend": True}, ["--sigma-trend"]),
+    ("hybrid", {"cacla": True}, ["--cacla"]),
+    ("kalman-ql", {}, []),
+    ("meta-2", {}, []),
+])
+def test_replay_of_a_session_log_gives_back_the_agents_trace(tmp_path, model, kw, flags):
+    log = tmp_path / "session.csv"
+    _session(log, model, **kw)
+    out = tmp_path / "trace.csv"
+    assert main(["replay", "--model", model, "--preset", "tcds-best", "--log", str(log),
+                 "--out", str(out), *flags]) == 0
+    rows = read_session_log(log)
+    with out.open(newline="") as fh:
+        trace = list(csv.DictReader(fh))
+    assert len(trace) == len(rows) == 121
+    actions = {int(r["action"]) for r in rows}
+    assert len(actions) > 2  # the agent explored: the comparison below is not trivial
+    assert (rows[-1]["meta"] != "") == (model in ("meta", "hybrid"))
+    assert (rows[-1]["meta2"] != "") == (model == "meta-2")
+    for t, (row, tr) in enumerate(zip(rows, trace, strict=True)):
+        # beta and meta after learning step t; sigma of the decision taken after it (the
+        # replay knows it from row t + 1's prev_action, so the last row has none)
+        assert float(tr["beta"]) == float(row["beta"]), t
+        for m in ("meta", "meta2"):  # logged for the models that compute them
+            if row[m] != "":
+                assert float(tr[m]) == float(row[m]), (t, m)
+        if t < len(rows) - 1:
+            assert float(tr["sigma"]) == float(row["sigma"]), t
+    assert math.isnan(float(trace[-1]["sigma"]))
+
+
+def test_columns_read_back_exactly(tmp_path):
+    path = tmp_path / "s.csv"
+    agent = _session(path, steps=5)
+    rows = read_session_log(path)
+    assert list(rows[0]) == list(COLUMNS)
+    assert [int(r["step"]) for r in rows] == list(range(6))
+    assert rows[0]["prev_action"] == rows[0]["action"] and rows[0]["reward"] == "0.0"
+    assert rows[0]["e_hat"] == "" and rows[0]["yaws"] == ""
+    last = rows[-1]
+    assert (int(last["action"]), float(last["param"])) == (agent.decision.action,
+                                                           agent.decision.param)
+    assert float(last["sigma"]) == agent.sigma and float(last["beta"]) == agent.beta
+    assert float(last["e_hat_low"]) == 4.0 and float(last["time"]) == 5.0
+    assert list(iter_list(last["yaws"])) == [-10.5, -9.25, -10.0]
+    assert rows[1]["prev_action"] == rows[0]["action"]  # the executed decision is the last one
+
+
+def test_partial_last_line_is_cut_and_complete_lines_kept(tmp_path):
+    path = tmp_path / "s.csv"
+    _session(path, steps=7)
+    whole = path.read_bytes()
+    partial = b"8,8.0,3,-5.0,0.12"  # what a crash during a write can leave
+    path.write_bytes(whole + partial)
+    assert len(read_session_log(path)) == 8  # readers ignore it too
+    with SessionLog(path) as log:
+        assert log.rows == 8 and log.recovered_bytes == len(partial)
+        assert path.read_bytes() == whole
+        log.append({"step": 8, "prev_action": 2, "prev_param": 5.0, "reward": 0.5})
+    rows = read_session_log(path)
+    assert len(rows) == 9 and rows[-1]["reward"] == "0.5" and rows[-1]["beta"] == ""
+    # a crash while the header was being written: the log starts again
+    path.write_bytes(b"step,time,prev_")
+    with SessionLog(path) as log:
+        assert log.rows == 0
+    assert path.read_text() == ",".join(COLUMNS) + "\n"
+
+
+def test_bad_records_are_refused_and_nothing_is_written(tmp_path):
+    path = tmp_path / "s.csv"
+    good = {"step": 1, "prev_action": 2, "prev_param": 5.0, "reward": 0.5}
+    with SessionLog(path) as log:
+        before = path.read_bytes()
+        for bad, msg in [({**good, "colour": 1}, "unknown session log column"),
+                         ({"step": 1, "prev_action": 2, "prev_param": 5.0}, "needs reward"),
+                         ({**good, "reward": math.nan}, "finite"),
+                         ({**good, "prev_param": math.inf}, "finite"),
+                         ({**good, "prev_action": 0}, "action number"),
+                         ({**good, "prev_action": 2.5}, "action number"),
+                         ({**good, "e_hat": "a\nb"}, "line breaks"),
+                         ({**good, "yaws": [1.0, "x"]}, "numbers only")]:
+            with pytest.raises(UsageError, match=msg):
+                log.append(bad)
+            assert path.read_bytes() == before
+        assert log.rows == 0
+        log.append(good)
+        assert log.rows == 1
+
+
+def test_second_writer_and_foreign_files_are_refused(tmp_path):
+    path = tmp_path / "s.csv"
+    with SessionLog(path), pytest.raises(UsageError, match="open for writing in another"):
+        SessionLog(path)
+    other = tmp_path / "other.csv"
+    other.write_text("a,b\n1,2\n")
+    with pytest.raises(UsageError, match="not a session log"):
+        SessionLog(other)
+    assert other.read_text() == "a,b\n1,2\n"  # untouched
+    with pytest.raises(UsageError, match="not a session log"):
+        read_session_log(other)
+    with pytest.raises(UsageError, match="does not exist"):
+        read_session_log(tmp_path / "absent.csv")
+
+
+def test_truncate_brings_the_log_back_to_a_step(tmp_path):
+    path = tmp_path / "s.csv"
+    _session(path, steps=6)
+    with SessionLog(path) as log:
+        log.truncate(4)
+        assert log.rows == 4
+        with pytest.raises(UsageError):
+            log.truncate(5)
+    assert [r["step"] for r in read_session_log(path)] == ["0", "1", "2", "3"]
+
+
+# A writer that acknowledges each step on a pipe once append() has returned.
+WRITER = textwrap.dedent("""
+    import sys
+    from engagerl.agent import OnlineAgent
+    from engagerl.sessionlog import SessionLog, agent_record
+
+    log = SessionLog(sys.argv[1])
+    agent = OnlineAgent("meta", preset="tcds-best", seed=3)
+    agent.act()
+    start = log.rows
+    if start == 0:
+        log.append(agent_record(agent, None, None))
+        start = 1
+    print("ready", flush=True)
+    for step in range(start, 10**9):
+        executed = agent.decision
+        r = 0.01 * (step % 17)
+        agent.learn(r)
+        rec = agent_record(agent, executed, r, yaws=[0.5 * step, 1.0, -2.0], target_yaw=3.0)
+        rec["step"] = step
+        log.append(rec)
+        print(step, flush=True)
+""")
+
+
+def _kill_at_random(script, path, rng):
+    proc = subprocess.Popen([sys.executable, str(script), str(path)], stdout=subprocess.PIPE,
+                            text=True)
+    try:
+        assert proc.stdout is not None
+        assert proc.stdout.readline() == "ready\n"
+        time.sleep(rng.uniform(0.05, 0.4))
+        os.kill(proc.pid, signal.SIGKILL)
+        out, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    acked = [int(x) for x in out.split()]
+    return acked
+
+
+def test_kill_9_at_a_random_moment_loses_no_acknowledged_step(tmp_path):
+    seed = random.randrange(2**32)
+    rng = random.Random(seed)
+    script = tmp_path / "writer.py"
+    script.write_text(WRITER)
+    path = tmp_path / "session.csv"
+    last = 0
+    for round_ in range(2):  # the second writer recovers the log and goes on after the kill
+        acked = _kill_at_random(script, path, rng)
+        assert acked, f"seed {seed}: the writer acknowledged nothing before the kill"
+        assert acked == list(range(last + 1, acked[-1] + 1)), (seed, round_, last, acked[:3])
+        raw = path.read_bytes()
+        rows = read_session_log(path)
+        steps = [int(r["step"]) for r in rows]
+        # every acknowledged step is there, in order, once; at most one more (appended, the
+        # kill came before its acknowledgement)
+        assert steps == list(range(len(steps))), (seed, round_)
+        assert acked[-1] <= steps[-1] <= acked[-1] + 1, (seed, round_)
+        assert raw.endswith(b"\n"), (seed, round_)  # no partial line
+        assert all(len(r) == len(COLUMNS) and None not in r.values() for r in rows)
+        assert all(list(iter_list(r["yaws"]))[0] == 0.5 * int(r["step"]) for r in rows[1:])
+        last = steps[-1]
+    with SessionLog(path) as log:
+        assert log.rows == last + 1 and log.recovered_bytes == 0
+
+
+FULL_DISK = textwrap.dedent("""
+    import errno, resource, signal, sys
+    from engagerl.sessionlog import SessionLog
+
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # over the limit: EFBIG, not a signal
+    log = SessionLog(sys.argv[1])
+    rec = {"step": 1, "prev_action": 2, "prev_param": 5.0, "reward": 0.5, "yaws": [1.0] * 40}
+    log.append(rec)
+    size = log.path.stat().st_size
+    resource.setrlimit(resource.RLIMIT_FSIZE, (size + 100, size + 100))
+    try:
+        log.append(rec)  # about 200 bytes: crosses the limit part way
+    except OSError as exc:
+        print("refused", log.rows, log.path.stat().st_size == size, flush=True)
+    else:
+        print("written", flush=True)
+""")
+
+
+def test_a_failed_write_leaves_the_log_as_it_was(tmp_path):
+    # A real failed write (file size limit, as a full disk would): the partial line the
+    # kernel wrote is taken back, the log keeps its complete rows.
+    script = tmp_path / "full.py"
+    script.write_text(FULL_DISK)
+    path = tmp_path / "s.csv"
+    res = subprocess.run([sys.executable, str(script), str(path)], capture_output=True,
+                         text=True, timeout=60, check=True)
+    assert res.stdout.split() == ["refused", "1", "True"]
+    assert path.read_bytes().endswith(b"\n")
+    assert len(read_session_log(path)) == 1
