@@ -27,7 +27,8 @@ Handler = Callable[[argparse.Namespace], int]
 
 # Modules that add subcommands: each has register(subparsers) -> None and sets
 # `handler` on its parsers with set_defaults(handler=...).
-PLUGIN_MODULES = ("engagerl.experiments.cli", "engagerl.sweep.cli", "engagerl.serve.cli")
+PLUGIN_MODULES = ("engagerl.experiments.cli", "engagerl.sweep.cli", "engagerl.serve.cli",
+                  "engagerl.scene.cli", "engagerl.compare.cli")
 
 
 def _model_args(p: argparse.ArgumentParser) -> None:
@@ -50,16 +51,17 @@ def _model_args(p: argparse.ArgumentParser) -> None:
 
 
 def resolve(args: argparse.Namespace):
-    """(model name, params, task, agent options) from the common arguments."""
+    """(model name, params, task, agent options) from the common arguments, all checked."""
     from engagerl.engine import AgentOptions
     from engagerl.models import DEFAULTS, check_params, get_model, parse_kv, preset_params, to_float
     from engagerl.task import TaskConfig, task_setting_names
 
     model = get_model(args.model)
     params = preset_params(model.name, args.preset)
-    for k, v in parse_kv(args.params, DEFAULTS, "parameter").items():
-        params[k] = to_float(k, v)
-    check_params(params)
+    overrides = {k: to_float(k, v) for k, v in parse_kv(args.params, DEFAULTS,
+                                                          "parameter").items()}
+    check_params(overrides, model)
+    params.update(overrides)
     task = TaskConfig().with_overrides(parse_kv(args.task, tuple(task_setting_names()),
                                                 "task setting"))
     return model.name, params, task, AgentOptions(cacla=args.cacla,
@@ -68,15 +70,25 @@ def resolve(args: argparse.Namespace):
 
 def cmd_run(args: argparse.Namespace) -> int:
     from engagerl.engine import simulate
-    from engagerl.io import write_csv_atomic
+    from engagerl.io import check_output_file, write_csv_atomic
+    from engagerl.progress import compile_notice, progress_bar, wants_progress
+    from engagerl.rng import check_seed
 
     name, params, task, agent = resolve(args)
     if args.runs < 1:
         raise UsageError("--runs must be >= 1")
-    res = simulate(name, params, runs=args.runs, seed=args.seed, task=task, agent=agent)
+    seed = check_seed(args.seed, "--seed")
+    if args.out:
+        check_output_file(args.out)
+    show = wants_progress(args.no_progress)
+    with compile_notice(show):
+        simulate(name, params, runs=1, seed=seed, task=task, agent=agent)
+    with progress_bar(args.runs, f"{name}", show) as advance:
+        res = simulate(name, params, runs=args.runs, seed=seed, task=task, agent=agent,
+                       progress=advance)
     summary = res.summary()
     summary["preset"] = args.preset
-    summary["seed"] = args.seed
+    summary["seed"] = seed
     if args.out:
         write_csv_atomic(args.out, {"run": np.arange(args.runs),
                                     "mean_engagement": res.mean_engagement,
@@ -85,18 +97,23 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(json.dumps(summary))
     else:
         print(f"model {name} (preset {args.preset}), {args.runs} runs x {res.steps} steps, "
-              f"seed {args.seed}")
+              f"seed {seed}")
         print(f"  engagement  {summary['mean_engagement']:.4f} +- {summary['std_engagement']:.4f}"
               "  (mean +- std over runs of each run's mean)")
         print(f"  reward      {summary['mean_reward']:.4f} +- {summary['std_reward']:.4f}")
         print(f"  {res.seconds:.3f} s, {res.agent_steps_per_second:.3g} agent-steps/s")
+        if args.out:
+            print(f"  runs written to {args.out}")
     return 0
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
+    from engagerl.io import check_input_file, check_output_file
     from engagerl.replay import replay_file
 
     name, params, task, agent = resolve(args)
+    check_input_file(args.log, what="--log")
+    check_output_file(args.out, inputs=[args.log])
     info = replay_file(name, params, args.log, args.out, task=task, agent=agent)
     print(f"replayed {info['steps']} steps of {args.log} with model {name}: "
           f"log-likelihood actions {info['ll_action']:.4f}, parameters {info['ll_param']:.4f}; "
@@ -104,15 +121,46 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_bench(args: argparse.Namespace) -> int:
-    from engagerl.bench import format_table, run_bench
+def _int_list(text: str, what: str) -> list[int]:
+    try:
+        values = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise UsageError(f"{what} {text!r} must be comma-separated whole numbers, "
+                         "e.g. 1,1000") from None
+    if not values or min(values) < 1:
+        raise UsageError(f"{what} {text!r}: give one or more whole numbers >= 1")
+    return values
 
-    rows = run_bench(models=args.models.split(",") if args.models else None,
-                     sizes=[int(x) for x in args.sizes.split(",")], steps=args.steps)
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from engagerl.bench import FULL_SIZES, QUICK_SIZES, format_row, format_table, run_bench
+
+    if args.sizes:
+        sizes = _int_list(args.sizes, "--sizes")
+    else:
+        sizes = list(FULL_SIZES if args.full else QUICK_SIZES)
+    if args.steps < 1:
+        raise UsageError("--steps must be >= 1")
+    models = [m.strip() for m in args.models.split(",")] if args.models else None
+    from engagerl.models import MODELS
+    from engagerl.progress import compile_notice, progress_bar, wants_progress
+
+    show_bar = wants_progress(args.no_progress)
+    n_rows = len(models or MODELS) * (len(sizes) + 1)
+    head, rule, *_ = format_table([]).split("\n")
+    if not args.json:
+        print(head, rule, sep="\n", flush=True)
+    with compile_notice(show_bar), progress_bar(n_rows, "bench", show_bar, unit="row") as adv:
+        def show(row: dict[str, object]) -> None:
+            if not args.json:
+                print(format_row(row), flush=True)
+            adv(1)
+
+        rows = run_bench(models=models, sizes=sizes, steps=args.steps, on_row=show)
     if args.json:
         print(json.dumps(rows))
     else:
-        print(format_table(rows))
+        print(format_table([]).split("\n")[-1])
     return 0
 
 
@@ -126,10 +174,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("run", help="run a model on the TCDS task, many runs in one batch")
     _model_args(p)
     p.add_argument("--runs", type=int, default=100, help="independent runs (default 100)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--seed", type=int, default=0, help="random seed in [0, 2^64) (default 0)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", default=None, metavar="RUNS.csv",
                    help="write one row per run: run, mean_engagement, mean_reward")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(handler=cmd_run)
 
     p = sub.add_parser("replay", help="drive a model with a recorded interaction (model fitting)")
@@ -141,7 +190,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="agent-steps per second of each model, and peak memory")
     p.add_argument("--models", default=None, help="comma-separated models (default: all)")
-    p.add_argument("--sizes", default="1,1000,100000", help="batch sizes R (default 1,1000,100000)")
+    p.add_argument("--sizes", default=None, metavar="R,...",
+                   help="batch sizes R (default 1,1000; with --full 1,1000,100000)")
+    p.add_argument("--full", action="store_true",
+                   help="the large table: also R = 100000 for every model (tens of minutes)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--steps", type=int, default=5000, help="steps per run (default 5000)")
     p.add_argument("--json", action="store_true", help="print the table as JSON")
     p.set_defaults(handler=cmd_bench)
@@ -173,7 +226,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if threading.current_thread() is threading.main_thread():
         previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
-        return handler(args)
+        code = handler(args)
+        sys.stdout.flush()  # a closed pipe shows here, inside the handlers below
+        return code
     except UsageError as exc:
         print(f"engagerl {args.command}: error: {exc}", file=sys.stderr)
         return 2

@@ -13,8 +13,13 @@ ENV_IDS = ("engagerl/TCDS-v0",)
 def register() -> None:
     """Register the environments (idempotent)."""
     if "engagerl/TCDS-v0" not in registry:
-        _register(id="engagerl/TCDS-v0", entry_point="engagerl.envs.tcds:TCDSEnv",
-                  max_episode_steps=5000)
+        # No fixed max_episode_steps: the env truncates itself at its task's length, which
+        # follows the settings (blocks=10 gives 10 000 steps).
+        _register(id="engagerl/TCDS-v0", entry_point="engagerl.envs.tcds:TCDSEnv")
+    if "engagerl/Scene-v0" not in registry:
+        # The 3D scene (extra `scene`: MuJoCo; imported only by gym.make). No fixed
+        # max_episode_steps: the env truncates itself at its task's length (task.steps).
+        _register(id="engagerl/Scene-v0", entry_point="engagerl.scene.env:SceneEnv")
 
 
 register()

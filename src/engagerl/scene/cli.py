@@ -1,0 +1,179 @@
+"""The ``engagerl scene`` subcommand (registered by engagerl.cli).
+
+This module imports nothing optional at load time, so ``engagerl --help`` works without the
+``scene`` extra; the command itself says in one line that it needs it (exit status 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from engagerl.errors import UsageError
+
+if TYPE_CHECKING:
+    from engagerl.experiments.settings import HeadposeExperiment
+    from engagerl.scene.session import Session
+
+EXTRA_HINT = "pip install 'engagerl[scene]'"
+
+
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = subparsers.add_parser(
+        "scene", help="run the online agent in the 3D interaction scene (MuJoCo; extra 'scene')",
+        description="Run the online agent in the MuJoCo scene (a robot points at one of six "
+                    "cubes, a person's head turns) under one of the reproduction's protocols. "
+                    "Writes DIR/trials.csv (one row per trial; readable by 'engagerl replay "
+                    "--log'), DIR/summary.png, DIR/session.json and, with --video, "
+                    "DIR/scene.mp4. See docs/scene.md.")
+    p.add_argument("--model", default=None, metavar="NAME",
+                   help="agent model (default: the configuration's, meta)")
+    p.add_argument("--config", default="calibrated", metavar="NAME",
+                   help="experiment configuration of the head-pose experiments: agent, person, "
+                        "estimator and protocol settings (default: calibrated)")
+    p.add_argument("--protocol", default="impulse", choices=("step", "impulse", "noise"),
+                   help="mu* schedule: step changes every step_period trials, an impulse of "
+                        "--duration trials after onset, or the noise protocol's "
+                        "noise_duration-trial impulse at --sigma-n (default: impulse)")
+    p.add_argument("--trials", type=int, default=None, metavar="N",
+                   help="trials (default: the protocol's length, onset + window for impulse "
+                        "and noise, step_period x step_count for step)")
+    p.add_argument("--duration", type=int, default=None, metavar="D",
+                   help="impulse: perturbed trials (default: the longest duration of Fig. 4, 10)")
+    p.add_argument("--sigma-n", type=float, default=None, metavar="DEG",
+                   help="head-pose measurement noise in degrees (default: the configuration's; "
+                        "noise protocol: the largest level of its sweep)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--scene", default=None, metavar="K=V,...",
+                   help="scene settings, e.g. head_peak_speed=200,trial_duration=1.5 "
+                        "(see docs/scene.md)")
+    p.add_argument("--ideal-head", action="store_true",
+                   help="the head reaches each gaze target at once (no lag): the abstract "
+                        "channel's statistics")
+    p.add_argument("--video", action="store_true",
+                   help="also write DIR/scene.mp4 (overview camera, 320x240, 25 fps)")
+    p.add_argument("--video-trials", type=int, default=None, metavar="N",
+                   help="with --video: film only the first N trials (default: all)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(handler=cmd_scene)
+
+
+def require_extra() -> None:
+    """One line, exit 2 (through UsageError), when the scene's packages are missing."""
+    missing = [m for m in ("mujoco", "imageio", "matplotlib")
+               if importlib.util.find_spec(m) is None]
+    if missing:
+        raise UsageError(f"the scene needs the optional extra 'scene' (missing: "
+                         f"{', '.join(missing)}); install it with: {EXTRA_HINT}")
+
+
+def cmd_scene(args: argparse.Namespace) -> int:
+    from engagerl.io import check_output_dir
+    from engagerl.models import parse_kv
+    from engagerl.rng import check_seed
+
+    require_extra()
+    out = check_output_dir(args.out)
+    seed = check_seed(args.seed)
+    if args.video_trials is not None and args.video_trials < 1:
+        raise UsageError("--video-trials must be >= 1")
+    if args.sigma_n is not None and not (args.sigma_n >= 0 and args.sigma_n < float("inf")):
+        raise UsageError("--sigma-n must be a finite number >= 0")
+    if args.duration is not None and args.protocol != "impulse":
+        raise UsageError("--duration applies to --protocol impulse only")
+
+    from engagerl.experiments.configs import get_config
+    from engagerl.models import get_model
+    from engagerl.scene.session import Session, protocol_schedule
+    from engagerl.scene.sim import SceneSettings, scene_setting_names
+
+    exp = get_config(args.config)
+    model = get_model(args.model or exp.model).name
+    settings = SceneSettings().with_overrides(
+        parse_kv(args.scene, tuple(scene_setting_names()), "scene setting"))
+    if args.ideal_head:
+        settings = SceneSettings(**{**settings.__dict__, "ideal_head": True})
+    mu = protocol_schedule(exp, args.protocol, trials=args.trials, duration=args.duration)
+    sigma_n = args.sigma_n
+    if sigma_n is None and args.protocol == "noise":
+        sigma_n = max(exp.noise_levels)
+    task = exp.task(mu, sigma_n=sigma_n)
+    session = Session.start(model, exp, task, settings, seed=seed)
+    n = session.interaction.steps
+    n_video = 0 if not args.video else min(n, args.video_trials or n)
+
+    from tqdm import tqdm
+
+    bar = tqdm(total=n, desc="scene", unit="trial", file=sys.stderr, disable=args.no_progress)
+    try:
+        if n_video:
+            _run_with_video(session, n_video, out / "scene.mp4", bar)
+        while session.trials_done < n:
+            session.step()
+            bar.update(1)
+    finally:
+        bar.close()
+
+    from engagerl.io import atomic_open, write_csv_atomic
+    from engagerl.scene.video import summary_plot
+
+    cols = session.columns()
+    write_csv_atomic(out / "trials.csv", cols)
+    title = (f"{model}, config {exp.name}, protocol {args.protocol}, seed {seed}"
+             f"{', ideal head' if settings.ideal_head else ''}")
+    summary_plot(cols, out / "summary.png", title=title)
+    manifest = {"model": model, "config": exp.name, "protocol": args.protocol, "seed": seed,
+                "trials": n, "sigma_n": task.sigma_n, "duration": args.duration,
+                "scene": {k: (list(v) if isinstance(v, tuple) else v)
+                          for k, v in settings.__dict__.items()},
+                "experiment": exp.describe(), "video_trials": n_video,
+                "replay": replay_hint(model, exp, out / "trials.csv")}
+    with atomic_open(out / "session.json") as fh:
+        json.dump(manifest, fh, indent=2)
+    written = ["trials.csv", "summary.png", "session.json"] + (["scene.mp4"] if n_video else [])
+    print(f"scene: {n} trials of {model} ({exp.name}, {args.protocol}, seed {seed}); mean "
+          f"engagement {cols['engagement'][1:].mean():.3f}, mean estimate "
+          f"{cols['e_hat'][1:].mean():.3f}; wrote {', '.join(str(out / w) for w in written)}")
+    return 0
+
+
+def _run_with_video(session: Session, trials: int, path: Path, bar: Any) -> None:
+    from engagerl.scene.video import VideoWriter, annotate, trial_lines
+
+    physics = session.interaction.physics
+    frame_every = max(1, int(round(0.04 / session.interaction.settings.control_dt)))
+    fps = 1.0 / (frame_every * session.interaction.settings.control_dt)
+    with VideoWriter(path, fps) as vw:
+        state: dict[str, float] = {}
+
+        def on_frame(_k: int) -> None:
+            vw.append(annotate(physics.render("overview", 320, 240), trial_lines(state)))
+
+        for _ in range(trials):
+            a, theta = session.pending
+            opt_a, mu = session.interaction.optimum()
+            last = {c: v[-1] for c, v in session.rows.items()}
+            state.update(trial=session.trials_done + 1, action=a, a_star=opt_a, param=theta,
+                         mu_star=mu, engagement=last["engagement"], e_hat=last["e_hat"],
+                         reward=last["reward"])
+            session.step(on_frame, frame_every)
+            bar.update(1)
+
+
+def replay_hint(model: str, exp: HeadposeExperiment, log: Path) -> str:
+    """The ``engagerl replay`` command that replays a session's decisions through its model."""
+    from engagerl.scene.session import agent_params
+
+    params = ",".join(f"{k}={v!r}" for k, v in agent_params(model, exp).items())
+    task = exp.task([exp.mu_base])
+    parts = [f"engagerl replay --model {model} --params {params}",
+             f"--task n_actions={task.n_actions},sampling={task.sampling}"]
+    if exp.meta_sigma == "eq8" and model in ("meta", "meta-2"):
+        parts.append("--sigma-trend")
+    parts.append(f"--log {log} --out replay.csv")
+    return " ".join(parts)

@@ -1,0 +1,209 @@
+"""The online agent in the scene: sessions of the reproduction's protocols, and Tables I-IV.
+
+A session runs :class:`engagerl.agent.OnlineAgent` in a loop with :class:`~engagerl.scene.sim.
+Interaction`: decide, execute the gesture in the scene, read the head, reward, learn. The
+protocols and the named experiment configurations are the reproduction's
+(:mod:`engagerl.experiments`): ``step`` (mu* steps every ``step_period`` trials), ``impulse``
+(mu* doubled for D trials after ``onset``) and ``noise`` (a ``noise_duration``-trial impulse under a
+given measurement noise sigma_n).
+
+Random streams: the agent and the person have separate seeds, both derived from the session's
+seed and run number (:func:`run_seeds`), so run i of a batch is the same whatever else is run.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from engagerl.agent import Decision, OnlineAgent
+from engagerl.errors import UsageError
+from engagerl.experiments.protocols import (
+    TRACE_KEYS,
+    ImpulseResult,
+    impulse_schedule,
+    protocol_seed,
+    step_schedule,
+)
+from engagerl.experiments.settings import HeadposeExperiment
+from engagerl.metrics import PerturbationWindow, perturbation_metrics
+from engagerl.models import get_model
+from engagerl.scene.sim import Interaction, SceneSettings, TrialRecord
+from engagerl.task import TaskConfig
+
+PROTOCOLS = ("step", "impulse", "noise")
+META_SIGMA_MODELS = ("meta", "meta-2")
+
+TRIAL_COLUMNS = ("trial", "prev_action", "prev_param", "reward", "engagement", "e_hat",
+                 "a_star", "mu_star", "msd", "h_hat", "beta", "sigma", "action", "param")
+"""Columns of ``trials.csv``. Row 0 is the state before the first trial (``prev_*``: the first
+decision, reward 0); row t >= 1 is trial t: ``prev_action``/``prev_param`` the decision executed
+at trial t, ``reward`` its reward, ``engagement``/``e_hat`` after it, ``action``/``param`` the
+next decision. ``prev_action, prev_param, reward`` are what ``engagerl replay --log`` reads."""
+
+
+def run_seeds(seed: int, run: int) -> tuple[int, int]:
+    """(agent seed, person seed) of run ``run``: independent streams from one session seed."""
+    agent, person = np.random.SeedSequence([int(seed), int(run)]).generate_state(2, np.uint64)
+    return int(agent) >> 1, int(person) >> 1
+
+
+def protocol_schedule(exp: HeadposeExperiment, protocol: str, *, trials: int | None = None,
+                      duration: int | None = None) -> np.ndarray:
+    """mu* of each trial for a protocol of the experiment (the reproduction's schedules)."""
+    if protocol not in PROTOCOLS:
+        raise UsageError(f"unknown protocol {protocol!r}; valid: {', '.join(PROTOCOLS)}")
+    if trials is not None and trials < 1:
+        raise UsageError("--trials must be >= 1")
+    if protocol == "step":
+        n = trials or exp.step_period * exp.step_count
+        count = max(2, math.ceil(n / exp.step_period))
+        return step_schedule(exp.step_period, count, exp.mu_base, exp.mu_perturbed)[:n]
+    d = exp.noise_duration if protocol == "noise" else (
+        duration if duration is not None else max(exp.figure_durations))
+    if d < 1:
+        raise UsageError("--duration must be >= 1 trial")
+    n = trials or exp.trials
+    if exp.onset + d > n:
+        raise UsageError(f"the {protocol} protocol perturbs trials {exp.onset + 1}.."
+                         f"{exp.onset + d}; --trials {n} is too few (give at least "
+                         f"{exp.onset + d})")
+    return impulse_schedule(n, exp.onset, d, exp.mu_base, exp.mu_perturbed)
+
+
+def agent_params(model: str, exp: HeadposeExperiment) -> dict[str, float]:
+    """The experiment's parameters that the model reads."""
+    uses = get_model(model).uses
+    return {k: v for k, v in exp.params().items() if k in uses}
+
+
+def make_agent(model: str, exp: HeadposeExperiment, task: TaskConfig, seed: int) -> OnlineAgent:
+    """The experiment's agent (its parameters and sigma rule) for the task's action space."""
+    return OnlineAgent(model, agent_params(model, exp), seed=seed, n_actions=task.n_actions,
+                       sampling=task.sampling, param_min=task.param_min,
+                       param_max=task.param_max, grid_step=task.grid_step,
+                       sigma_trend=exp.meta_sigma == "eq8" and model in META_SIGMA_MODELS)
+
+
+@dataclass
+class Session:
+    """One run in the scene: the agent, the interaction, and the rows recorded so far."""
+
+    agent: OnlineAgent
+    interaction: Interaction
+    rows: dict[str, list[float]] = field(default_factory=lambda: {c: [] for c in TRIAL_COLUMNS})
+    _next: Decision | None = field(default=None, repr=False)
+
+    @classmethod
+    def start(cls, model: str, exp: HeadposeExperiment, task: TaskConfig,
+              settings: SceneSettings, *, seed: int, run: int = 0) -> Session:
+        agent_seed, person_seed = run_seeds(seed, run)
+        inter = Interaction(task, settings, seed=person_seed)
+        agent = make_agent(model, exp, inter.task, agent_seed)
+        s = cls(agent, inter)
+        d = agent.act()
+        s._record(0, d.action, d.param, 0.0, inter.engagement, inter.estimator.e_hat,
+                  *inter.optimum(1), math.nan, math.nan, agent.beta, agent.sigma, d.action,
+                  d.param)
+        s._next = d
+        return s
+
+    def _record(self, *values: float) -> None:
+        for c, v in zip(TRIAL_COLUMNS, values, strict=True):
+            self.rows[c].append(v)
+
+    @property
+    def trials_done(self) -> int:
+        return self.interaction.t
+
+    def step(self, on_frame: Callable[[int], None] | None = None, frame_every: int = 0
+             ) -> TrialRecord:
+        """One trial: execute the pending decision, learn from its reward, decide again."""
+        d = self._next
+        assert d is not None, "start a session with Session.start"
+        rec = self.interaction.trial(d.action, d.param, on_frame, frame_every)
+        nd = self.agent.learn(rec.reward)
+        self._record(rec.trial, rec.action, rec.param, rec.reward, rec.engagement, rec.e_hat,
+                     rec.a_star, rec.mu_star, rec.msd, rec.h_hat, self.agent.beta,
+                     self.agent.sigma, nd.action, nd.param)
+        self._next = nd
+        return rec
+
+    @property
+    def pending(self) -> tuple[int, float]:
+        """The decision the next trial executes (action 1-based, theta)."""
+        assert self._next is not None, "start a session with Session.start"
+        return self._next.action, self._next.param
+
+    def columns(self) -> dict[str, np.ndarray]:
+        out: dict[str, np.ndarray] = {}
+        for c, v in self.rows.items():
+            a = np.asarray(v)
+            if c in ("trial", "prev_action", "a_star", "action"):
+                a = a.astype(np.int64)
+            out[c] = a
+        return out
+
+    def fork(self) -> Session:
+        """An independent copy (the same person, agent and scene state from here on)."""
+        return copy.deepcopy(self)
+
+
+def trace_of(columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """A session's columns as one run of the engine's trace layout (``T + 1`` values).
+
+    ``engagement[t]``/``e_hat[t]``: after trial t (0: initial); ``param[t]``, ``beta[t]``,
+    ``sigma[t]``: the decision taken after trial t, executed at trial t + 1.
+    """
+    return {"engagement": columns["engagement"], "e_hat": columns["e_hat"],
+            "param": columns["param"], "beta": columns["beta"], "sigma": columns["sigma"]}
+
+
+def scene_impulses(exp: HeadposeExperiment, durations: Sequence[int], *, runs: int, seed: int,
+                   settings: SceneSettings, model: str | None = None,
+                   sigma_n: float | None = None, protocol: str = "impulse",
+                   progress: Callable[[Iterable[int]], Iterable[int]] | None = None
+                   ) -> dict[int, ImpulseResult]:
+    """Each impulse duration in the scene on common random numbers (Tables I-IV's metrics).
+
+    As in :func:`engagerl.experiments.protocols.run_impulses`, every duration reuses each
+    run's seeds, so the ``onset`` trials before the perturbation are the same for all
+    durations: each run plays them once and is then forked (state, random streams and scene
+    copied) into one continuation per duration. The result equals running every duration from
+    the start.
+    """
+    model = model or exp.model
+    s = protocol_seed(seed, protocol)
+    mu0 = impulse_schedule(exp.trials, exp.onset, 0, exp.mu_base, exp.mu_perturbed)
+    base_task = exp.task(mu0, sigma_n=sigma_n)
+    traces: dict[int, dict[str, list[np.ndarray]]] = {
+        d: {k: [] for k in TRACE_KEYS} for d in durations}
+    it: Iterable[int] = range(runs)
+    if progress is not None:
+        it = progress(it)
+    for r in it:
+        warm = Session.start(model, exp, base_task, settings, seed=s, run=r)
+        for _ in range(exp.onset):
+            warm.step()
+        for d in durations:
+            mu = impulse_schedule(exp.trials, exp.onset, d, exp.mu_base, exp.mu_perturbed)
+            branch = warm.fork()
+            branch.interaction.set_schedule(exp.task(mu, sigma_n=sigma_n))
+            while branch.trials_done < exp.trials:
+                branch.step()
+            tr = trace_of(branch.columns())
+            for k in TRACE_KEYS:
+                traces[d][k].append(tr[k])
+    out: dict[int, ImpulseResult] = {}
+    for d in durations:
+        mu = impulse_schedule(exp.trials, exp.onset, d, exp.mu_base, exp.mu_perturbed)
+        trace = {k: np.vstack(v) for k, v in traces[d].items()}
+        win = PerturbationWindow(exp.onset, d, exp.window)
+        met = perturbation_metrics(trace["engagement"], trace["param"], win, exp.mu_base)
+        noise = float(base_task.sigma_n)
+        out[d] = ImpulseResult(d, noise, mu, met, trace)
+    return out
