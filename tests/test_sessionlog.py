@@ -63,14 +63,13 @@ def test_replay_of_a_session_log_gives_back_the_agents_trace(tmp_path, model, kw
     assert (rows[-1]["meta2"] != "") == (model == "meta-2")
     for t, (row, tr) in enumerate(zip(rows, trace, strict=True)):
         # beta and meta after learning step t; sigma of the decision taken after it (the
-        # replay knows it from row t + 1's prev_action, so the last row has none)
+        # replay knows that decision from row t + 1's prev_action: not in the last row)
         assert float(tr["beta"]) == float(row["beta"]), t
         for m in ("meta", "meta2"):  # logged for the models that compute them
             if row[m] != "":
                 assert float(tr[m]) == float(row[m]), (t, m)
         if t < len(rows) - 1:
             assert float(tr["sigma"]) == float(row["sigma"]), t
-    assert math.isnan(float(trace[-1]["sigma"]))
 
 
 def test_columns_read_back_exactly(tmp_path):

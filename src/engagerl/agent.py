@@ -37,7 +37,7 @@ from engagerl.engine import (
     sparse_features,
 )
 from engagerl.errors import UsageError
-from engagerl.io import atomic_path
+from engagerl.io import atomic_open, fsync_dir  # noqa: F401  (fsync_dir: for callers)
 from engagerl.models import check_params, get_model, param_matrix, preset_params, to_float
 from engagerl.rng import GOLDEN, new_state
 from engagerl.task import TaskConfig
@@ -341,13 +341,8 @@ class OnlineAgent:
         or the new one, never a mixture. Returns the path."""
         text = json.dumps(self.state(), allow_nan=False, separators=(",", ":"))
         target = Path(path)
-        with atomic_path(target) as tmp:
-            with open(tmp, "w", encoding="utf-8") as fh:
-                fh.write(text)
-                fh.write("\n")
-                fh.flush()
-                os.fsync(fh.fileno())
-        fsync_dir(target.parent)
+        with atomic_open(target, durable=True) as fh:
+            fh.write(text + "\n")
         return target
 
     @classmethod
@@ -375,20 +370,6 @@ class OnlineAgent:
             raise UsageError(f"agent state file {str(p)!r} holds model {agent.model.name!r}, "
                              f"not {get_model(model).name!r}")
         return agent
-
-
-def fsync_dir(path: str | os.PathLike[str]) -> None:
-    """Make a rename or a new file in directory ``path`` durable (no-op where unsupported)."""
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 _NONFINITE = {"nan": math.nan, "inf": math.inf, "-inf": -math.inf}

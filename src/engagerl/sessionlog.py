@@ -36,6 +36,7 @@ from types import TracebackType
 from typing import TYPE_CHECKING
 
 from engagerl.errors import UsageError
+from engagerl.io import fsync_dir
 
 if TYPE_CHECKING:
     from engagerl.agent import Decision, OnlineAgent
@@ -92,15 +93,6 @@ def _cell(name: str, value: object) -> str:
                      "text or list of numbers")
 
 
-def _fsync_dir(path: Path) -> None:
-    with contextlib.suppress(OSError):
-        fd = os.open(path, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-
-
 _sync = getattr(os, "fdatasync", os.fsync)
 
 
@@ -134,7 +126,7 @@ class SessionLog:
             os.close(self._fd)
             raise
         if created:
-            _fsync_dir(self.path.parent)
+            fsync_dir(self.path.parent)
 
     # -- opening -------------------------------------------------------------------------
     def _lock(self) -> None:
