@@ -5,6 +5,7 @@ from __future__ import annotations
 import resource
 import sys
 import time
+from collections.abc import Callable
 
 import numba
 
@@ -31,14 +32,24 @@ def online_step_us(model: str = "meta", steps: int = 20000) -> float:
     return (time.perf_counter() - t0) / steps * 1e6
 
 
+# The default table finishes in well under a minute; --full adds R = 100 000 for every model.
+QUICK_SIZES = (1, 1000)
+FULL_SIZES = (1, 1000, 100_000)
+
+
 def run_bench(models: list[str] | None = None, sizes: list[int] | None = None,
-              steps: int = 5000, repeats: int = 2) -> list[dict[str, object]]:
-    """One row per (model, R): best-of-`repeats` agent-steps/s and peak RSS so far."""
+              steps: int = 5000, repeats: int = 2,
+              on_row: Callable[[dict[str, object]], None] | None = None
+              ) -> list[dict[str, object]]:
+    """One row per (model, R): best-of-`repeats` agent-steps/s and peak RSS so far.
+
+    ``on_row`` is called with each row as soon as it is measured.
+    """
     names = models or list(MODELS)
     for m in names:
         if m not in MODELS:
             raise UsageError(f"unknown model {m!r}; valid models: {', '.join(MODELS)}")
-    sizes = sizes or [1, 1000, 100_000]
+    sizes = sizes or list(QUICK_SIZES)
     if any(r < 1 for r in sizes) or steps < 1:
         raise UsageError("batch sizes and steps must be >= 1")
     blocks = max(1, steps // 1000)
@@ -57,24 +68,34 @@ def run_bench(models: list[str] | None = None, sizes: list[int] | None = None,
                          "us_per_step_R1": 1e6 / best if R == 1 else None,
                          "peak_rss_mib": round(_peak_rss_mib(), 1),
                          "threads": numba.get_num_threads()})
+            if on_row is not None:
+                on_row(rows[-1])
         us = online_step_us(m, 5000)
         rows.append({"model": m, "runs": 1, "steps": "online",
                      "agent_steps_per_second": 1e6 / us, "us_per_step_R1": us,
                      "peak_rss_mib": round(_peak_rss_mib(), 1),
                      "threads": 1})
+        if on_row is not None:
+            on_row(rows[-1])
     return rows
 
 
+_HEAD = (f"{'model':<20}{'R':>9}{'steps':>8}{'agent-steps/s':>16}{'us/step':>10}"
+         f"{'peak RSS MiB':>14}")
+
+
+def format_row(r: dict[str, object]) -> str:
+    us = r["us_per_step_R1"]
+    return (f"{r['model']!s:<20}{r['runs']!s:>9}{r['steps']!s:>8}"
+            f"{float(r['agent_steps_per_second']):>16.3g}"  # type: ignore[arg-type]
+            f"{'' if us is None else format(float(us), '.2f'):>10}"  # type: ignore[arg-type]
+            f"{r['peak_rss_mib']!s:>14}")
+
+
 def format_table(rows: list[dict[str, object]]) -> str:
-    head = (f"{'model':<20}{'R':>9}{'steps':>8}{'agent-steps/s':>16}{'us/step':>10}"
-            f"{'peak RSS MiB':>14}")
-    lines = [head, "-" * len(head)]
-    for r in rows:
-        us = r["us_per_step_R1"]
-        lines.append(f"{r['model']!s:<20}{r['runs']!s:>9}{r['steps']!s:>8}"
-                     f"{float(r['agent_steps_per_second']):>16.3g}"  # type: ignore[arg-type]
-                     f"{'' if us is None else format(float(us), '.2f'):>10}"  # type: ignore[arg-type]
-                     f"{r['peak_rss_mib']!s:>14}")
+    """The table: a header line (with its rule), one line per row, and a footnote."""
+    lines = [_HEAD + "\n" + "-" * len(_HEAD)]
+    lines += [format_row(r) for r in rows]
     lines.append(f"threads: {numba.get_num_threads()} (NUMBA_NUM_THREADS); 'online' = "
                  "OnlineAgent.learn(), one robot step (learn + decide)")
     return "\n".join(lines)

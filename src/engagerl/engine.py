@@ -3,14 +3,23 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from engagerl import kernel
 from engagerl.errors import UsageError
-from engagerl.models import N_PARAMS, S_META1, S_META2, Model, get_model, param_matrix
+from engagerl.limits import check_memory
+from engagerl.models import (
+    N_PARAMS,
+    S_META1,
+    S_META2,
+    Model,
+    get_model,
+    param_matrix,
+)
+from engagerl.rng import check_seed
 from engagerl.task import TaskConfig
 
 TCDS_FEATURES: tuple[float, ...] = (0.0, 1.0, 1.0, 0.0, 0.0)
@@ -22,10 +31,12 @@ REPLAY_COLUMNS: tuple[str, ...] = (
     "beta", "r_hat", "meta2", "rpe_q", *(f"sigma2q{j}" for j in range(1, 7)),
     "ll_action", "ll_param",
 )
-# sigma^2_Q starts at 1, as in the published code (BBrobot.m) and SPEC.md A.2. The older
+# sigma^2_Q starts at 1, as in the published code (BBrobot.m); docs/model.md#sigma2q. The older
 # code that logged experiment41.csv started it at 0 (its sigma2q column is 0.4 delta^2 at
 # each action's first use); AgentOptions(sigma2q_init=0.0) gives that variant.
 SIGMA2Q_INIT = 1.0
+# Agent-steps per kernel call of `simulate` (about 0.5 s on one core).
+SLICE_STEPS = 5_000_000
 
 
 @dataclass(frozen=True)
@@ -99,6 +110,8 @@ def option_vector(model: Model, task: TaskConfig, agent: AgentOptions, kalman: b
     opts[kernel.O_NEED_M1] = everything or model.needs_m1
     opts[kernel.O_NEED_M2] = everything or model.needs_m2
     opts[kernel.O_SIGMA_TREND] = agent.sigma_trend
+    opts[kernel.O_SELECT] = model.select_rule
+    opts[kernel.O_NEED_ARMS] = everything or model.needs_arm_stats
     return opts
 
 
@@ -112,6 +125,7 @@ def simulate(
     run_ids: np.ndarray | None = None,
     trace: bool = False,
     agent: AgentOptions | None = None,
+    progress: Callable[[int], None] | None = None,
 ) -> SimResult:
     """Run `runs` independent runs of `model` on `task`.
 
@@ -119,13 +133,26 @@ def simulate(
     their defaults). Run i uses the random streams of (seed, run_ids[i]); run_ids defaults
     to 0..runs-1, so a run's result never depends on the batch it is part of.
     With ``trace=True`` the result carries per-step arrays (runs x (steps + 1)).
+    Parameter names and values are checked against their valid ranges (docs/model.md#models).
+    ``progress``, if given, is called with the number of
+    runs each slice completes.
     """
     m = get_model(model)
     task = task or TaskConfig()
     agent = agent or AgentOptions()
-    if runs < 1:
-        raise UsageError(f"runs={runs} must be >= 1")
-    pm = param_matrix(dict(params or {}), runs)
+    seed = check_seed(seed)
+    if isinstance(runs, bool) or not isinstance(runs, (int, np.integer)) or runs < 1:
+        raise UsageError(f"runs={runs!r} must be an integer >= 1")
+    runs = int(runs)
+    T = task.steps
+    # Every array of the batch, by arithmetic, before any is made.
+    check_memory(runs * (8.0 * N_PARAMS + 8 * 3) + 16.0 * T
+                 + (8.0 * kernel.N_TRACE * runs * (T + 1) if trace else 0.0),
+                 f"{runs} runs x {T} steps" + (" with traces" if trace else ""),
+                 "use fewer runs" + (", or trace=False" if trace else "")
+                 + " (sweeps split large batches into chunks)")
+    params = dict(params or {})
+    pm = param_matrix(params, runs)  # checks names and ranges
     if run_ids is None:
         ids = np.arange(runs, dtype=np.uint64)
     else:
@@ -137,12 +164,21 @@ def simulate(
     opts = option_vector(m, task, agent)
     out_e = np.empty(runs)
     out_r = np.empty(runs)
-    T = a_star.shape[0]
     tr = np.empty((kernel.N_TRACE, runs, T + 1) if trace else (kernel.N_TRACE, 0, 0))
+    tv = task.vector()
+    # Slices of about SLICE_STEPS agent-steps: Ctrl-C (and SIGTERM) are seen between slices,
+    # within about a second, and progress can be reported. A run's numbers depend only on
+    # (seed, run id), so slicing changes nothing in the results.
+    width = max(1, SLICE_STEPS // max(T, 1))
     t0 = time.perf_counter()
-    kernel.simulate_batch(pm, ids, np.uint64(seed % 2**64), opts, task.vector(), a_star,
-                          mu_star, s_idx, s_val, len(agent.features), task.n_actions,
-                          float(agent.sigma2q_init), out_e, out_r, tr)
+    for lo in range(0, runs, width):
+        hi = min(runs, lo + width)
+        tr_slice = tr[:, lo:hi] if trace else tr
+        kernel.simulate_batch(pm[lo:hi], ids[lo:hi], np.uint64(seed), opts, tv, a_star,
+                              mu_star, s_idx, s_val, len(agent.features), task.n_actions,
+                              float(agent.sigma2q_init), out_e[lo:hi], out_r[lo:hi], tr_slice)
+        if progress is not None:
+            progress(hi - lo)
     seconds = time.perf_counter() - t0
     traces = {name: tr[k] for k, name in enumerate(TRACE_FIELDS)} if trace else None
     return SimResult(m.name, runs, T, out_e, out_r, seconds, traces)
@@ -184,7 +220,7 @@ def replay_log(
     opts = option_vector(m, task, agent, kalman=True)
     out = np.full((a.size, kernel.N_REPLAY), np.nan)
     W, vec, sc = kernel.new_state(len(agent.features), task.n_actions, task.grid().size,
-                                  float(agent.sigma2q_init))
+                                  float(agent.sigma2q_init), kernel.window_slots(pm, opts))
     tv = task.vector()
     a_star, mu_star = task.schedule_arrays()
     hrng = np.zeros(2, dtype=np.uint64)

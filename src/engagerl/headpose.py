@@ -1,4 +1,4 @@
-"""Engagement estimated from head pose (seed paper, Section III.B; SPEC.md B).
+"""Engagement estimated from head pose (seed paper, Section III.B; docs/model.md#head-pose-channel).
 
 The paper gives the outline; every choice it leaves open is a named task setting
 (:class:`engagerl.task.TaskConfig`, fields ``sigma_n``, ``hp_*``, ``cube_yaws``) and
@@ -133,6 +133,49 @@ def headpose_respond(rng, tv, a, theta, a_star, mu_star, e_hat):
 
 # ---------------------------------------------------------------------------------------
 # The estimator for real yaw samples.
+def chi2_cdf(x: float, dof: int) -> float:
+    """P(X <= x) for X ~ chi-square with a whole number `dof` of degrees of freedom.
+
+    Exact through the regularised lower gamma function P(dof/2, x/2) and its recursion
+    P(a + 1, y) = P(a, y) - y^a e^-y / Gamma(a + 1), started at P(1, y) = 1 - e^-y (even
+    dof) or P(1/2, y) = erf(sqrt(y)) (odd dof); the terms are taken in logs, so large dof
+    do not underflow. (Kept here so the estimator needs no SciPy on a robot.)
+    """
+    if dof < 1:
+        raise ValueError("dof must be >= 1")
+    if x <= 0.0:
+        return 0.0
+    y = 0.5 * x
+    if dof % 2 == 0:
+        a, p = 1.0, -math.expm1(-y)
+    else:
+        a, p = 0.5, math.erf(math.sqrt(y))
+    log_y = math.log(y)
+    while a < 0.5 * dof - 1e-9:
+        p -= math.exp(a * log_y - y - math.lgamma(a + 1.0))
+        a += 1.0
+    return min(1.0, max(0.0, p))
+
+
+def chi2_ppf(q: float, dof: int) -> float:
+    """The `q` quantile of chi-square with `dof` degrees of freedom (bisection on
+    :func:`chi2_cdf` to about 1e-12 relative)."""
+    if not 0.0 < q < 1.0:
+        raise ValueError("q must lie in (0, 1)")
+    lo, hi = 0.0, max(1.0, 2.0 * dof)
+    while chi2_cdf(hi, dof) < q:
+        lo, hi = hi, 2.0 * hi
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if chi2_cdf(mid, dof) < q:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo <= 1e-12 * hi:
+            break
+    return 0.5 * (lo + hi)
+
+
 @dataclass
 class EngagementEstimator:
     """Online engagement estimate from real head-yaw samples, for a robot's head-pose tracker.
@@ -231,10 +274,8 @@ class EngagementEstimator:
 
     def spread_interval(self, msd2: float, dof: int) -> tuple[float, float]:
         """Range of the person's spread s (degrees) consistent with ``msd2`` at ``confidence``."""
-        from scipy import stats
-
         alpha = 1.0 - self.confidence
-        lo_q, hi_q = stats.chi2.ppf([1.0 - alpha / 2.0, alpha / 2.0], dof)
+        lo_q, hi_q = chi2_ppf(1.0 - alpha / 2.0, dof), chi2_ppf(alpha / 2.0, dof)
         total_lo, total_hi = dof * msd2 / lo_q, dof * msd2 / max(hi_q, 1e-300)
         n2 = self.sigma_n * self.sigma_n
         return math.sqrt(max(0.0, total_lo - n2)), math.sqrt(max(0.0, total_hi - n2))

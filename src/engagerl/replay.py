@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import io
 import math
 from pathlib import Path
 
@@ -10,7 +11,7 @@ import numpy as np
 
 from engagerl.engine import REPLAY_COLUMNS, AgentOptions, replay_log
 from engagerl.errors import UsageError
-from engagerl.io import write_csv_atomic
+from engagerl.io import read_text, write_csv_atomic
 from engagerl.task import TaskConfig
 
 REQUIRED = ("prev_action", "prev_param", "reward")
@@ -19,26 +20,25 @@ REQUIRED = ("prev_action", "prev_param", "reward")
 def read_log(path: str | Path) -> dict[str, np.ndarray]:
     """Columns prev_action, prev_param, reward of a recorded log (row 0: the initial state)."""
     p = Path(path)
-    if not p.is_file():
-        raise UsageError(f"log file {str(p)!r} does not exist")
-    with p.open(newline="") as fh:
-        reader = csv.DictReader(fh)
-        header = reader.fieldnames or []
-        missing = [c for c in REQUIRED if c not in header]
-        if missing:
-            raise UsageError(f"log {str(p)!r} lacks column(s) {', '.join(missing)}; "
-                             f"a log needs {', '.join(REQUIRED)}")
-        cols: dict[str, list[float]] = {c: [] for c in REQUIRED}
-        for line, row in enumerate(reader, start=2):
-            for c in REQUIRED:
-                try:
-                    x = float(row[c])
-                except (TypeError, ValueError):
-                    raise UsageError(f"log {str(p)!r} line {line}: {c}={row[c]!r} is not a "
-                                     "number") from None
-                if not math.isfinite(x):
-                    raise UsageError(f"log {str(p)!r} line {line}: {c} is not finite")
-                cols[c].append(x)
+    text = read_text(p, what="log")  # a directory, a binary file, a byte-order mark
+    reader = csv.DictReader(io.StringIO(text, newline=""))
+    header = [h.strip() for h in reader.fieldnames or []]
+    reader.fieldnames = header
+    missing = [c for c in REQUIRED if c not in header]
+    if missing:
+        raise UsageError(f"log {str(p)!r} lacks column(s) {', '.join(missing)}; "
+                         f"a log needs {', '.join(REQUIRED)}")
+    cols: dict[str, list[float]] = {c: [] for c in REQUIRED}
+    for line, row in enumerate(reader, start=2):
+        for c in REQUIRED:
+            try:
+                x = float(row[c])
+            except (TypeError, ValueError):
+                raise UsageError(f"log {str(p)!r} line {line}: {c}={row[c]!r} is not a "
+                                 "number") from None
+            if not math.isfinite(x):
+                raise UsageError(f"log {str(p)!r} line {line}: {c} is not finite")
+            cols[c].append(x)
     if not cols["reward"]:
         raise UsageError(f"log {str(p)!r} has no rows")
     a = np.asarray(cols["prev_action"])

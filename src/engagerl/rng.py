@@ -70,3 +70,20 @@ def new_state(seed: int, run: int) -> np.ndarray:
     for s in (AGENT_STREAM, HUMAN_STREAM):
         st[s] = stream_key(np.uint64(seed % 2**64), np.uint64(run % 2**64), np.uint64(s))
     return st
+
+
+SEED_LIMIT = 2**64
+
+
+def check_seed(seed: object, what: str = "seed") -> int:
+    """A user's seed as an int in [0, 2^64): the streams are keyed on 64-bit words, so a
+    larger or negative seed would silently alias another one (2^70 would give seed 0)."""
+    from engagerl.errors import UsageError
+
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise UsageError(f"{what}={seed!r} must be an integer in [0, 2^64)")
+    s = int(seed)
+    if not 0 <= s < SEED_LIMIT:
+        raise UsageError(f"{what}={s} is outside [0, 2^64 - 1]; give a non-negative seed "
+                         "below 18446744073709551616")
+    return s

@@ -1,4 +1,4 @@
-"""The simulated interaction task of TCDS 2018 (SPEC.md A): engagement dynamics, reward, schedule.
+"""The simulated interaction task of TCDS 2018 (docs/model.md#task): engagement, reward, schedule.
 
 The person's engagement ``e`` reacts to the robot's decision (a, theta):
 
@@ -20,6 +20,7 @@ import numba
 import numpy as np
 
 from engagerl.errors import UsageError
+from engagerl.limits import check_memory
 
 # Indices of the task vector read by the kernel.
 T_ETA1, T_ETA2, T_WIDTH, T_E0, T_EMIN, T_EMAX, T_LAM, T_PMIN, T_PMAX, T_STEP = range(10)
@@ -155,6 +156,15 @@ class TaskConfig:
             raise UsageError("task setting param_min must be < param_max")
         if self.block_length < 1 or self.blocks < 1:
             raise UsageError("task settings block_length and blocks must be >= 1")
+        if not self.grid_step <= self.param_max - self.param_min:
+            raise UsageError(f"task setting grid_step={self.grid_step} must not exceed "
+                             "param_max - param_min")
+        # Sizes by arithmetic before any array is made: the per-step schedule (16 bytes a
+        # step) and the parameter grid (8 bytes a point).
+        n_grid = (self.param_max - self.param_min) / self.grid_step + 1
+        check_memory(16.0 * self.steps + 8.0 * n_grid,
+                     f"the task ({self.steps} steps, a grid of {n_grid:.0f} points)",
+                     "lower block_length, blocks or the grid's resolution")
         if not 1 <= self.n_actions <= MAX_ACTIONS:
             raise UsageError(f"task setting n_actions={self.n_actions} must lie in "
                              f"1..{MAX_ACTIONS}")
@@ -249,7 +259,7 @@ def reengagement(theta: float, mu_star: float, width: float) -> float:
 @numba.njit(cache=True, inline="always")
 def engagement_step(e: float, optimal: bool, h: float, eta1: float, eta2: float,
                     e_min: float, e_max: float) -> float:
-    """One step of the engagement dynamics (seed paper, Section III.A; SPEC.md A)."""
+    """One engagement step (seed paper, Section III.A; docs/model.md#engagement-dynamics)."""
     if optimal:
         if h >= 0.0:
             return e + eta1 * h * (e_max - e)

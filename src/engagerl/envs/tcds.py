@@ -42,8 +42,8 @@ class TCDSEnv(gym.Env[np.ndarray, tuple[int, np.ndarray]]):
     paper's numbering, i.e. action index 5 here.
 
     ## Episode End
-    Never terminates; truncated after ``blocks * block_length`` steps (5000 by default; the
-    registered ``TimeLimit`` enforces the same).
+    Never terminates; truncated after the task's length, ``blocks * block_length`` steps
+    (5000 by default), so ``gym.make("engagerl/TCDS-v0", blocks=10)`` runs 10 000 steps.
 
     ## Arguments
     ``gymnasium.make("engagerl/TCDS-v0", task=TaskConfig(...), snap_to_grid=False)``; any
@@ -51,14 +51,22 @@ class TCDSEnv(gym.Env[np.ndarray, tuple[int, np.ndarray]]):
     (``blocks=3``, ``width=5.0``...). ``info`` carries ``engagement``, ``optimal_action``
     (0-based) and ``mu_star``.
 
+    ## Rendering
+    ``render_mode=None`` (default) or ``"rgb_array"``: ``render()`` returns a plot of the
+    episode so far (needs matplotlib, extra ``gym``).
+
     ## Version History
     * v0: the task of TCDS 2018 (true engagement as the reward).
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
 
     def __init__(self, task: TaskConfig | None = None, snap_to_grid: bool = False,
-                 **settings: Any) -> None:
+                 render_mode: str | None = None, **settings: Any) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise UsageError(f"render_mode={render_mode!r}; valid: None, "
+                             f"{', '.join(map(repr, self.metadata['render_modes']))}")
+        self.render_mode = render_mode
         base = task or TaskConfig()
         if settings:
             try:
@@ -78,6 +86,7 @@ class TCDSEnv(gym.Env[np.ndarray, tuple[int, np.ndarray]]):
         self._a_star, self._mu_star = base.schedule_arrays()
         self._t = 0
         self._e = base.e0
+        self._history: list[tuple[float, int, float]] = []  # (engagement, action, theta)
 
     def _info(self) -> dict[str, Any]:
         k = min(self._t, self._a_star.size - 1)
@@ -89,12 +98,19 @@ class TCDSEnv(gym.Env[np.ndarray, tuple[int, np.ndarray]]):
         super().reset(seed=seed)
         self._t = 0
         self._e = self.task.e0
+        self._history = [(self._e, -1, float("nan"))]
         return TCDS_FEATURES.copy(), self._info()
 
     def step(self, action: tuple[int, np.ndarray]
              ) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         a, param = action
         theta = float(np.asarray(param, dtype=np.float64).reshape(-1)[0])
+        if not np.isfinite(theta):
+            raise ValueError(f"the action's parameter is {theta}; it must be a finite number "
+                             f"(it is clipped to [{self.task.param_min}, "
+                             f"{self.task.param_max}])")
+        if not 0 <= int(a) < self.task.n_actions:
+            raise ValueError(f"action {a} outside 0..{self.task.n_actions - 1}")
         task = self.task
         theta = min(max(theta, task.param_min), task.param_max)
         if self.snap_to_grid:
@@ -107,5 +123,17 @@ class TCDSEnv(gym.Env[np.ndarray, tuple[int, np.ndarray]]):
         r = reward(e_new, self._e, task.lam, task.e_min, task.e_max)
         self._e = e_new
         self._t += 1
+        self._history.append((e_new, int(a), theta))
         truncated = self._t >= self._a_star.size
         return TCDS_FEATURES.copy(), float(r), False, truncated, self._info()
+
+    def render(self) -> np.ndarray | None:  # type: ignore[override]
+        """With ``render_mode="rgb_array"``: a plot of the episode so far (engagement, and
+        the chosen action and parameter against the optimal ones) as an RGB array."""
+        if self.render_mode is None:
+            return None
+        from engagerl.envs.render import episode_plot
+
+        a_star = self._a_star[: max(self._t, 1)]
+        mu_star = self._mu_star[: max(self._t, 1)]
+        return episode_plot(self._history, a_star, mu_star, self.task)

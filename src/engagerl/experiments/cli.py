@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from engagerl.errors import UsageError
+from engagerl.io import check_output_dir
 
 
 def _positive(text: str) -> int:
@@ -34,9 +34,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     from engagerl.experiments.reproduce import reproduce
 
     exp = get_config(args.config)
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out} exists and is not a directory")
+    out = check_output_dir(args.out)
     res = reproduce(exp, out, seed=args.seed, quick=args.quick, progress=not args.no_progress)
     n_pass = sum(c.passed for c in res.claims)
     print(f"reproduction of the seed paper (configuration {exp.name}, seed {args.seed}"
@@ -54,6 +52,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     from engagerl.experiments.configs import get_config
 
     base = get_config(args.base)
+    check_output_dir(args.out)
     if args.quick:
         args.samples, args.agents, args.generations, args.children = 2, 2, 1, 2
         args.elite, args.runs, args.refine_runs = 2, 5, 5
