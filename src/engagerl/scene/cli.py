@@ -7,7 +7,7 @@ This module imports nothing optional at load time, so ``engagerl --help`` works 
 from __future__ import annotations
 
 import argparse
-import importlib.util
+import importlib
 import json
 import sys
 from pathlib import Path
@@ -65,8 +65,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 def require_extra() -> None:
     """One line, exit 2 (through UsageError), when the scene's packages are missing."""
-    missing = [m for m in ("mujoco", "imageio", "matplotlib")
-               if importlib.util.find_spec(m) is None]
+    missing = []
+    for name in ("mujoco", "imageio", "matplotlib"):
+        try:
+            importlib.import_module(name)
+        except ImportError:
+            missing.append(name)
     if missing:
         raise UsageError(f"the scene needs the optional extra 'scene' (missing: "
                          f"{', '.join(missing)}); install it with: {EXTRA_HINT}")
@@ -172,7 +176,8 @@ def replay_hint(model: str, exp: HeadposeExperiment, log: Path) -> str:
     params = ",".join(f"{k}={v!r}" for k, v in agent_params(model, exp).items())
     task = exp.task([exp.mu_base])
     parts = [f"engagerl replay --model {model} --params {params}",
-             f"--task n_actions={task.n_actions},sampling={task.sampling}"]
+             f"--task n_actions={task.n_actions},sampling={task.sampling},"
+             f"schedule={exp.optimal_action}:{exp.mu_base:g}"]
     if exp.meta_sigma == "eq8" and model in ("meta", "meta-2"):
         parts.append("--sigma-trend")
     parts.append(f"--log {log} --out replay.csv")
