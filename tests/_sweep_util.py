@@ -94,3 +94,76 @@ def chunk_files(directory: str | Path) -> list[Path]:
 
 def temp_files(directory: str | Path) -> list[Path]:
     return sorted(Path(directory).glob(".*.tmp"))
+
+
+# -- faults ---------------------------------------------------------------------------
+class Tmpfs:
+    """A small tmpfs mounted on a temporary directory (needs root): to fill a disk or make a
+    directory read-only for real."""
+
+    def __init__(self, where: Path, size: str) -> None:
+        import subprocess
+
+        self.path = where
+        where.mkdir(parents=True, exist_ok=True)
+        res = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(where)],
+                             capture_output=True, text=True)
+        if res.returncode != 0:
+            import pytest
+
+            pytest.skip(f"cannot mount a tmpfs here ({res.stderr.strip() or 'not root'})")
+
+    def remount(self, options: str) -> None:
+        import subprocess
+
+        subprocess.run(["mount", "-o", f"remount,{options}", str(self.path)], check=True)
+
+    def unmount(self) -> None:
+        import subprocess
+
+        subprocess.run(["umount", "-l", str(self.path)], check=False)
+
+
+def flip_bit(path: Path, bit: int) -> None:
+    data = bytearray(path.read_bytes())
+    data[bit // 8] ^= 1 << (bit % 8)
+    path.write_bytes(bytes(data))
+
+
+def children(pid: int) -> set[int]:
+    """Pids of the live descendants of `pid` (from /proc)."""
+    import os
+
+    kids: dict[int, list[int]] = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as fh:
+                    stat = fh.read()
+            except OSError:
+                continue
+            fields = stat[stat.rindex(")") + 2:].split()
+            if fields[0] != "Z":
+                kids.setdefault(int(fields[1]), []).append(int(entry))
+    out: set[int] = set()
+    todo = [pid]
+    while todo:
+        for k in kids.get(todo.pop(), []):
+            if k not in out:
+                out.add(k)
+                todo.append(k)
+    return out
+
+
+def alive(pids: set[int]) -> set[int]:
+    """Those of `pids` still running (a zombie has exited)."""
+    out = set()
+    for p in pids:
+        try:
+            with open(f"/proc/{p}/stat") as fh:
+                stat = fh.read()
+        except OSError:
+            continue
+        if stat[stat.rindex(")") + 2] != "Z":
+            out.add(p)
+    return out

@@ -283,6 +283,12 @@ class LocalExecutor:
 
     def _dead_workers(self) -> str:
         """How the pool's dead workers ended (the first abnormal exit)."""
+        if self._pool is not None:
+            self._remember_processes(self._pool)
+        deadline = time.monotonic() + 1.0  # the broken pool is reaping its processes
+        for p in self._procs.values():
+            if p.exitcode is None:
+                p.join(max(0.0, deadline - time.monotonic()))
         codes = [p.exitcode for p in self._procs.values() if p.exitcode is not None]
         culprits = [c for c in codes if c != -signal.SIGTERM] or codes
         return _exit_text(culprits[0]) if culprits else "cause unknown"

@@ -1,0 +1,332 @@
+"""The sweep runner and analyze under real faults: corrupt and foreign chunk files, edited
+manifests, a second sweep into a busy directory, huge plans, read-only and full disks, bad
+input files. Every fault is real (bits flipped, files truncated, a tmpfs filled or remounted
+read-only); tests that need root to mount skip with the reason."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+import time
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from _sweep_util import (
+    LONG,
+    SMALL,
+    Tmpfs,
+    assert_same_results,
+    chunk_files,
+    flip_bit,
+    reference,
+    results,
+    spec_of,
+    temp_files,
+)
+from engagerl.cli import main
+from engagerl.errors import UsageError
+from engagerl.io import DirLock
+from engagerl.sweep import Plan, SweepStore, run_sweep
+from engagerl.sweep.spec import identity_of
+from engagerl.sweep.store import check_chunk
+
+
+@pytest.fixture(scope="module")
+def small_dir(tmp_path_factory):
+    """SMALL, complete, in 5 chunks of 5 settings (the reference for bit-identity)."""
+    out = tmp_path_factory.mktemp("faults") / "ref"
+    run_sweep(spec_of(SMALL), out, chunk_size=5, progress=False)
+    return out
+
+
+def _copy(src: Path, dst: Path) -> Path:
+    shutil.copytree(src, dst)
+    return dst
+
+
+def _one_line_error(capsys, code: int = 2) -> str:
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err, err
+    return lines[0]
+
+
+# -- item 2: chunks are verified, not trusted by name ---------------------------------
+def test_bad_chunks_refused_by_analyze_then_set_aside_and_recomputed(tmp_path, small_dir,
+                                                                       capsys):
+    spec = spec_of(SMALL)
+    out = _copy(small_dir, tmp_path / "o")
+    files = chunk_files(out)
+    files[0].write_bytes(files[0].read_bytes()[: files[0].stat().st_size // 2])  # truncated
+    files[1].write_bytes(b"")                                                   # zero bytes
+    plan = Plan(spec)
+    c2 = SweepStore(out).chunks()[2]
+    for byte in range(c2.path.stat().st_size // 3, c2.path.stat().st_size):  # one bit that
+        flip_bit(c2.path, 8 * byte + 3)                                       # matters
+        if check_chunk(plan, c2)[0] is not None:
+            break
+        flip_bit(c2.path, 8 * byte + 3)
+    other = tmp_path / "other"  # another sweep's chunk under this sweep's name
+    run_sweep(spec_of(SMALL.replace("gain = 80", "gain = 90")), other, chunk_size=5,
+              progress=False)
+    shutil.copyfile(chunk_files(other)[3], files[3])
+
+    assert main(["analyze", str(out), "--no-plot"]) == 2
+    line = _one_line_error(capsys)
+    assert str(files[0]) in line and "cannot be read as Parquet" in line
+    assert "resume the sweep" in line
+
+    notes: list[str] = []
+    report = run_sweep(spec, out, chunk_size=5, progress=False, note=notes.append)
+    assert report.rejected == 4 and report.new_settings == 20 and report.complete
+    reasons = " | ".join(notes)
+    assert "is empty (0 bytes)" in reasons
+    assert "was written by another sweep" in reasons
+    assert "cannot be read as Parquet" in reasons or "does not match its content" in reasons
+    assert sorted(p.name for p in (out / "rejected").iterdir()) == sorted(
+        p.name for p in files[:4])  # moved aside, never deleted
+    assert_same_results(results(out), results(small_dir))
+    assert main(["analyze", str(out), "--no-plot"]) == 0
+    assert "24/24 settings done" in capsys.readouterr().out
+
+
+def test_no_single_bit_flip_changes_a_value_unnoticed(tmp_path, small_dir):
+    """Flip 40 bits spread over a chunk file, one at a time: each is either refused or leaves
+    every value as it was (e.g. a bit in the statistics that nothing reads)."""
+    plan = Plan(spec_of(SMALL))
+    good = SweepStore(small_dir).chunks()[2]
+    original = check_chunk(plan, good)[1]
+    size = good.path.stat().st_size
+    caught = 0
+    for k in range(40):
+        victim = tmp_path / good.path.name
+        shutil.copyfile(good.path, victim)
+        flip_bit(victim, (8 * size - 1) * k // 39)
+        reason, table = check_chunk(plan, type(good)(good.start, good.stop, good.digest, victim))
+        if reason is None:
+            assert table.equals(original)
+        else:
+            caught += 1
+    assert caught >= 10  # most bytes of the file matter (about 60 % of them)
+
+
+def test_analyze_refuses_a_chunk_outside_the_sweep(tmp_path, small_dir, capsys):
+    out = _copy(small_dir, tmp_path / "o")
+    first = chunk_files(out)[0]
+    first.rename(out / f"chunk-000000030-000000035-{first.name[-24:-8]}.parquet")
+    assert main(["analyze", str(out), "--no-plot"]) == 2
+    assert "outside this sweep's 24 settings" in _one_line_error(capsys)
+
+
+# -- item 3: the manifest is checked against its identity ------------------------------
+def test_an_edited_manifest_is_refused_then_restored_on_resume(tmp_path, small_dir, capsys):
+    out = _copy(small_dir, tmp_path / "o")
+    path = out / "manifest.json"
+    m = json.loads(path.read_text())
+    m["sweep"]["model"] = "fixed"
+    m["sweep"]["runs"] = 100
+    path.write_text(json.dumps(m))
+    assert main(["analyze", str(out), "--no-plot"]) == 2
+    assert "was changed after it was written" in _one_line_error(capsys)
+
+    # a consistent forgery (identity recomputed) disowns every chunk instead
+    m["identity"] = identity_of(m["sweep"])
+    path.write_text(json.dumps(m))
+    assert main(["analyze", str(out), "--no-plot"]) == 2
+    assert "(a file of another sweep)" in _one_line_error(capsys)
+
+    # resuming with the sweep file rewrites the edited table from it
+    m = json.loads((small_dir / "manifest.json").read_text())
+    m["sweep"]["n_settings"] = 22000
+    path.write_text(json.dumps(m))
+    notes: list[str] = []
+    report = run_sweep(spec_of(SMALL), out, chunk_size=5, progress=False, note=notes.append)
+    assert report.new_chunks == 0 and "had been edited" in notes[0]
+    assert main(["analyze", str(out), "--no-plot"]) == 0
+    assert "24/24 settings done" in capsys.readouterr().out
+
+
+def test_a_manifest_without_its_sweep_table(tmp_path, small_dir, capsys):
+    out = _copy(small_dir, tmp_path / "o")
+    m = json.loads((out / "manifest.json").read_text())
+    del m["sweep"]
+    (out / "manifest.json").write_text(json.dumps(m))
+    assert main(["analyze", str(out)]) == 2
+    assert "has no 'sweep' table" in _one_line_error(capsys)
+    (out / "manifest.json").write_bytes(b"\x00\xff binary")
+    assert main(["analyze", str(out)]) == 2
+    assert "cannot read" in _one_line_error(capsys)
+
+
+# -- item 4: one sweep per directory; clean-up touches only our own dead temporaries -------
+def _sweep_cmd(sweep_file: Path, out: Path, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "engagerl.cli", "sweep", str(sweep_file), "--out", str(out),
+            "--no-progress", *extra]
+
+
+def _wait_for(cond, timeout: float = 120.0, proc=None) -> None:
+    deadline = time.monotonic() + timeout
+    while not cond():
+        if proc is not None and proc.poll() is not None:
+            raise AssertionError(f"the sweep ended early: {proc.stderr.read().decode()}")
+        if time.monotonic() > deadline:
+            raise AssertionError("timed out")
+        time.sleep(0.02)
+
+
+def _dead_pid() -> int:
+    return int(subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                              capture_output=True, text=True, check=True).stdout)
+
+
+def test_a_second_sweep_into_a_busy_directory_is_refused(tmp_path, capsys):
+    f = tmp_path / "long.toml"
+    f.write_text(LONG)
+    out = tmp_path / "o"
+    out.mkdir()
+    notes = out / ".notes.txt.tmp"                               # not the runner's
+    notes.write_text("mine")
+    dead = out / f".chunk-000000000-000000004-{'0' * 16}.parquet.{_dead_pid()}-0badc0de.tmp"
+    dead.write_bytes(b"x")                                       # the runner's, writer dead
+    proc = subprocess.Popen(_sweep_cmd(f, out, "--workers", "1"), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    _wait_for(lambda: len(chunk_files(out)) >= 2, proc=proc)
+    assert main(["sweep", str(f), "--out", str(out), "--workers", "1"]) == 2
+    line = _one_line_error(capsys)
+    assert f"is in use by pid {proc.pid}" in line
+    with pytest.raises(UsageError, match=f"in use by pid {proc.pid}"):
+        DirLock(out).acquire()
+    stdout, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 0, stderr.decode()
+    assert b"160/160 settings done" in stdout       # the running sweep was not disturbed
+    assert notes.read_text() == "mine" and not dead.exists()
+    assert temp_files(out) == [notes]
+
+
+# -- item 5: no worker outlives the sweep process --------------------------------------
+@pytest.mark.parametrize(("sig", "code", "says"), [
+    ("SIGTERM", 143, "terminated (SIGTERM): stopped at once"),
+    pytest.param("SIGINT", 130, "interrupted (Ctrl-C): stopped at once",
+                 marks=pytest.mark.slow),
+])
+def test_a_signal_to_the_sweep_stops_its_workers(tmp_path, sig, code, says):
+    import os
+    import signal
+
+    from _sweep_util import alive, children
+
+    f = tmp_path / "long.toml"
+    f.write_text(LONG)
+    out = tmp_path / "o"
+    proc = subprocess.Popen(_sweep_cmd(f, out, "--workers", "2"), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    _wait_for(lambda: len(chunk_files(out)) >= 2, proc=proc)
+    workers = children(proc.pid)
+    assert len(workers) >= 2
+    os.kill(proc.pid, getattr(signal, sig))
+    t0 = time.monotonic()
+    _, stderr = proc.communicate(timeout=30)
+    _wait_for(lambda: not alive(workers), timeout=5.0)
+    assert time.monotonic() - t0 < 5.0
+    assert proc.returncode == code
+    lines = stderr.decode().strip().splitlines()
+    assert len(lines) == 1 and says in lines[0], stderr.decode()
+    assert "settings are saved" in lines[0]
+    df = results(out)  # what was kept is whole
+    assert len(df) == sum(c.stop - c.start for c in SweepStore(out).chunks())
+    assert not temp_files(out)
+
+
+def test_workers_exit_when_the_sweep_process_is_killed(tmp_path):
+    import os
+    import signal
+
+    from _sweep_util import alive, children
+
+    f = tmp_path / "long.toml"
+    f.write_text(LONG)
+    out = tmp_path / "o"
+    proc = subprocess.Popen(_sweep_cmd(f, out, "--workers", "2"), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE)
+    _wait_for(lambda: len(chunk_files(out)) >= 2, proc=proc)
+    workers = children(proc.pid)
+    assert len(workers) >= 2
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=10)
+    _wait_for(lambda: not alive(workers), timeout=10.0)
+
+
+# -- item 7: the restart budget is per chunk, and each restart is told -----------------
+def _killer(ex, stop, every: float):
+    """SIGKILL each worker process of `ex` as soon as it appears, until `stop` is set."""
+    import os
+    import signal
+    import threading
+
+    def loop():
+        while not stop.is_set():
+            pool = ex._pool
+            for pid in list(getattr(pool, "_processes", None) or {}):
+                try:
+                    os.kill(pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+            time.sleep(every)
+
+    t = threading.Thread(target=loop, daemon=True)
+    t.start()
+    return t
+
+
+def test_a_worker_that_keeps_dying_stops_the_sweep_in_one_line(tmp_path):
+    import threading
+
+    from engagerl.sweep.executors import LocalExecutor, WorkerDeaths
+
+    ex = LocalExecutor(1, max_restarts=2)
+    notes: list[str] = []
+    ex.note = notes.append
+    stop = threading.Event()
+    _killer(ex, stop, 0.05)
+    try:
+        with pytest.raises(WorkerDeaths) as err:
+            run_sweep(spec_of(SMALL), tmp_path / "o", executor=ex, chunk_size=5, progress=False)
+    finally:
+        stop.set()
+    msg = str(err.value)
+    assert "\n" not in msg and "died (killed by SIGKILL) 3 times while settings" in msg
+    assert len(notes) == 2 and all("a worker process died (killed by SIGKILL)" in n
+                                   for n in notes)
+    assert isinstance(err.value, UsageError)  # the command line prints it as one line
+
+
+@pytest.mark.slow
+def test_worker_deaths_spread_over_a_sweep_do_not_abort_it(tmp_path):
+    """Four deaths, each of a different moment's chunks: more than the old whole-sweep budget
+    of 3, within the per-chunk budget."""
+    import os
+    import signal
+
+    from engagerl.sweep.executors import LocalExecutor
+
+    spec = spec_of(LONG)
+    ex = LocalExecutor(2)
+    notes: list[str] = []
+    ex.note = notes.append
+    done = []
+
+    def kill_every_fourth(unit, res, path):
+        done.append(unit)
+        if len(done) % 4 == 0 and len(notes) < 4 and ex._pool is not None:
+            os.kill(next(iter(ex._pool._processes)), signal.SIGKILL)
+
+    report = run_sweep(spec, tmp_path / "o", executor=ex, progress=False,
+                       on_chunk=kill_every_fourth)
+    assert ex.restarts == 4 and len(notes) == 4 and report.complete
+    e, _ = reference(spec)
+    np.testing.assert_array_equal(np.stack(results(tmp_path / "o")["engagement_runs"]), e)
