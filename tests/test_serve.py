@@ -9,6 +9,7 @@ import math
 import re
 import stat
 import sys
+import warnings
 
 import numpy as np
 import pytest
@@ -16,7 +17,9 @@ import pytest
 pytest.importorskip("starlette", reason="needs the 'serve' extra")
 pytest.importorskip("httpx", reason="needs the 'serve' extra (the test client uses httpx)")
 
-from starlette.testclient import TestClient  # noqa: E402
+with warnings.catch_warnings():  # newer Starlette suggests httpx2; httpx works on all
+    warnings.filterwarnings("ignore", message="Using `httpx`")
+    from starlette.testclient import TestClient  # noqa: E402
 
 from engagerl.agent import OnlineAgent  # noqa: E402
 from engagerl.headpose import EngagementEstimator  # noqa: E402

@@ -92,7 +92,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
                          "install it with: pip install 'engagerl[serve]'") from None
     from engagerl.io import check_output_dir
     from engagerl.serve.app import MAX_BODY, create_app
-    from engagerl.serve.sessions import SessionStore
+    from engagerl.serve.sessions import SessionStore, warm_up
 
     if not 0 <= args.port <= 65535:
         raise UsageError(f"--port {args.port} must lie in 0..65535")
@@ -115,6 +115,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         sock.bind((args.host, args.port))
     except OSError as exc:
         raise UsageError(f"cannot listen on {args.host}:{args.port}: {exc.strerror}") from None
+    warm_up()
     store = SessionStore(args.state_dir, snapshot_every=args.snapshot_every,
                          max_sessions=args.max_sessions)
     # Without a token, only requests that name this machine are served: a web page elsewhere

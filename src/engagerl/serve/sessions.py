@@ -54,7 +54,6 @@ ID_RE = re.compile(r"^[A-Za-z0-9_-]{22}$")
 """A session id: 16 random bytes from :mod:`secrets`, URL-safe base64 (22 characters)."""
 HISTORY = 5000
 """trials kept in memory per session for the dashboard and ``GET .../trials``"""
-DISK_ERRORS = (errno.ENOSPC, errno.EDQUOT, errno.EIO, errno.EROFS)
 
 
 class SessionNotFound(LookupError):
@@ -196,6 +195,15 @@ def resolve_config(*, model: str | None, preset: str | None, params: Mapping[str
                         headpose=hp, label=label)
     cfg.new_agent()  # checks the parameters and the options, with the agent's own messages
     return cfg
+
+
+def warm_up() -> None:
+    """Load (or compile, on a first run) the agent's kernel and the reward function, so the
+    first request of a client does not wait for them."""
+    agent = OnlineAgent("meta")
+    agent.act()
+    agent.learn(0.0)
+    task_reward(5.0, 5.0, 0.7, 0.0, 10.0)
 
 
 def _model_names() -> list[str]:
@@ -377,14 +385,17 @@ def _none_if_nan(x: float) -> float | None:
     return x if math.isfinite(x) else None
 
 
-def _storage_error(exc: OSError, what: str) -> OSError:
-    if exc.errno in DISK_ERRORS:
-        reason = {errno.ENOSPC: "no space left on the device",
-                  errno.EDQUOT: "disk quota exceeded", errno.EROFS: "read-only file system",
-                  }.get(exc.errno, "input/output error")
-        return StorageFull(exc.errno, f"state directory: {reason} ({what}); free space and "
-                                      "send the same request again")
-    return exc
+def _storage_error(exc: OSError, what: str) -> StorageFull:
+    """The one-line refusal for a write that failed (a short write: the disk filled up)."""
+    reason = {errno.ENOSPC: "no space left on the device",
+              errno.EDQUOT: "disk quota exceeded", errno.EROFS: "read-only file system",
+              errno.EIO: "input/output error"}.get(exc.errno or 0)
+    if reason is None:
+        reason = (f"no space left on the device ({exc})" if "short write" in str(exc)
+                  else f"{exc.strerror or exc}")
+    return StorageFull(exc.errno or errno.ENOSPC,
+                       f"state directory: {reason}; {what}; free space and send the same "
+                       "request again")
 
 
 def _write_json_durable(path: Path, obj: Mapping[str, Any]) -> None:
