@@ -16,8 +16,13 @@ from typing import TYPE_CHECKING, Any
 from engagerl.errors import UsageError
 
 if TYPE_CHECKING:
+    from collections.abc import Iterable
+
+    import numpy as np
+
     from engagerl.experiments.settings import HeadposeExperiment
     from engagerl.scene.session import Session
+    from engagerl.scene.sim import SceneSettings
 
 EXTRA_HINT = "pip install 'engagerl[scene]'"
 
@@ -58,6 +63,15 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
                    help="also write DIR/scene.mp4 (overview camera, 320x240, 25 fps)")
     p.add_argument("--video-trials", type=int, default=None, metavar="N",
                    help="with --video: film only the first N trials (default: all)")
+    p.add_argument("--snapshot", default=None, metavar="FILE.png",
+                   help="also save the overview camera (480x360) during the last trial's "
+                        "pointing gesture")
+    p.add_argument("--tables", action="store_true",
+                   help="instead of one session: Tables I-IV (impulse durations of the "
+                        "configuration) in the scene and in the abstract channel, --runs runs "
+                        "each; writes DIR/tables.md and DIR/tables.json")
+    p.add_argument("--runs", type=int, default=None, metavar="R",
+                   help="with --tables: runs per duration (default: the configuration's, 50)")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(handler=cmd_scene)
@@ -102,11 +116,20 @@ def cmd_scene(args: argparse.Namespace) -> int:
         parse_kv(args.scene, tuple(scene_setting_names()), "scene setting"))
     if args.ideal_head:
         settings = SceneSettings(**{**settings.__dict__, "ideal_head": True})
+    if args.tables:
+        return _tables(args, exp, settings, seed, out)
+    if args.runs is not None:
+        raise UsageError("--runs applies to --tables only")
     mu = protocol_schedule(exp, args.protocol, trials=args.trials, duration=args.duration)
     sigma_n = args.sigma_n
     if sigma_n is None and args.protocol == "noise":
         sigma_n = max(exp.noise_levels)
     task = exp.task(mu, sigma_n=sigma_n)
+    snapshot = None
+    if args.snapshot:
+        from engagerl.io import check_output_file
+
+        snapshot = check_output_file(args.snapshot, what="--snapshot", create_parents=True)
     session = Session.start(model, exp, task, settings, seed=seed)
     n = session.interaction.steps
     n_video = 0 if not args.video else min(n, args.video_trials or n)
@@ -117,8 +140,11 @@ def cmd_scene(args: argparse.Namespace) -> int:
     try:
         if n_video:
             _run_with_video(session, n_video, out / "scene.mp4", bar)
-        while session.trials_done < n:
+        while session.trials_done < n - (1 if args.snapshot else 0):
             session.step()
+            bar.update(1)
+        if snapshot is not None and session.trials_done < n:
+            _snapshot(session, snapshot)
             bar.update(1)
     finally:
         bar.close()
@@ -140,10 +166,77 @@ def cmd_scene(args: argparse.Namespace) -> int:
     with atomic_open(out / "session.json") as fh:
         json.dump(manifest, fh, indent=2)
     written = ["trials.csv", "summary.png", "session.json"] + (["scene.mp4"] if n_video else [])
+    written = [str(out / w) for w in written] + ([str(snapshot)] if snapshot else [])
     print(f"scene: {n} trials of {model} ({exp.name}, {args.protocol}, seed {seed}); mean "
           f"engagement {cols['engagement'][1:].mean():.3f}, mean estimate "
-          f"{cols['e_hat'][1:].mean():.3f}; wrote {', '.join(str(out / w) for w in written)}")
+          f"{cols['e_hat'][1:].mean():.3f}; wrote {', '.join(written)}")
     return 0
+
+
+def _tables(args: argparse.Namespace, exp: HeadposeExperiment, settings: SceneSettings,
+            seed: int, out: Path) -> int:
+    import time
+
+    from tqdm import tqdm
+
+    from engagerl.io import atomic_open
+    from engagerl.scene.tables import compare_tables, markdown
+
+    if args.video or args.trials is not None or args.duration is not None:
+        raise UsageError("--tables runs the configuration's impulse protocol: drop --video, "
+                         "--trials and --duration")
+    runs = exp.runs if args.runs is None else args.runs
+    if runs < 2:
+        raise UsageError("--runs must be >= 2 (a confidence interval needs two runs)")
+    if args.model is not None or args.sigma_n is not None:
+        raise UsageError("--tables uses the configuration's model and noise: drop --model and "
+                         "--sigma-n")
+    t0 = time.perf_counter()
+
+    def bar(it: Iterable[int]) -> Iterable[int]:
+        return tqdm(it, total=runs, desc="scene tables", unit="run", file=sys.stderr,
+                    disable=args.no_progress)
+
+    cells = compare_tables(exp, runs=runs, seed=seed, settings=settings, progress=bar)
+    head = "ideal head" if settings.ideal_head else "physical head"
+    title = (f"Config {exp.name}, {head}: scene vs abstract channel, {runs} runs per duration, "
+             f"seed {seed}")
+    text = markdown(cells, title=title)
+    with atomic_open(out / "tables.md") as fh:
+        fh.write(text)
+    data = [{"table": c.table, "duration": c.duration, "overlap": c.overlap, "z": c.z,
+             "scene": c.scene.summary.as_dict(), "abstract": c.abstract.summary.as_dict(),
+             "censored_scene": c.scene.censored, "censored_abstract": c.abstract.censored}
+            for c in cells]
+    with atomic_open(out / "tables.json") as fh:
+        json.dump({"config": exp.name, "runs": runs, "seed": seed,
+                   "scene": {k: (list(v) if isinstance(v, tuple) else v)
+                             for k, v in settings.__dict__.items()},
+                   "seconds": time.perf_counter() - t0, "cells": data}, fh, indent=2)
+    print(text.splitlines()[-1])
+    print(f"scene tables: wrote {out / 'tables.md'}, {out / 'tables.json'} "
+          f"({time.perf_counter() - t0:.0f} s)")
+    return 0
+
+
+def _snapshot(session: Session, path: Path) -> None:
+    """Run the next trial and save the overview frame 0.9 s into it (the arm pointing)."""
+    from PIL import Image
+
+    from engagerl.io import atomic_path
+
+    physics = session.interaction.physics
+    k_hold = int(round(0.9 / session.interaction.settings.control_dt))
+    frames: list[np.ndarray] = []
+
+    def grab(k: int) -> None:
+        if k == k_hold:
+            frames.append(physics.render("overview", 480, 360))
+
+    session.step(grab, 1)
+    if frames:
+        with atomic_path(path) as tmp:
+            Image.fromarray(frames[0]).save(tmp, format="PNG", optimize=True)
 
 
 def _run_with_video(session: Session, trials: int, path: Path, bar: Any) -> None:

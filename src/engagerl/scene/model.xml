@@ -135,8 +135,8 @@
     </body>
 
     <body name="lookat" pos="0.3 0 0.92"/>
-    <!-- The overview camera: behind the robot, to its right, above; aimed past the cubes at the person. -->
-    <camera name="overview" mode="targetbody" target="lookat" pos="-1.3 -0.85 1.8" fovy="40"/>
+    <!-- The overview camera: behind the robot, to its left (the side of cubes 1-3), above; aimed past the cubes at the person. -->
+    <camera name="overview" mode="targetbody" target="lookat" pos="-1.3 0.85 1.8" fovy="40"/>
   </worldbody>
 
   <actuator>
