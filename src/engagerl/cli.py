@@ -28,7 +28,7 @@ Handler = Callable[[argparse.Namespace], int]
 # Modules that add subcommands: each has register(subparsers) -> None and sets
 # `handler` on its parsers with set_defaults(handler=...).
 PLUGIN_MODULES = ("engagerl.experiments.cli", "engagerl.sweep.cli", "engagerl.serve.cli",
-                  "engagerl.scene.cli", "engagerl.compare.cli")
+                  "engagerl.scene.cli", "engagerl.compare.cli", "engagerl.trackers_cli")
 
 
 def _model_args(p: argparse.ArgumentParser) -> None:
