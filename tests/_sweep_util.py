@@ -167,3 +167,18 @@ def alive(pids: set[int]) -> set[int]:
         if stat[stat.rindex(")") + 2] != "Z":
             out.add(p)
     return out
+
+
+def bind_read_only(path: Path):
+    """Make `path` read-only for real (a read-only bind mount on itself; needs root); returns
+    the function that undoes it. Files already open stay open, as when a disk goes bad."""
+    import subprocess
+
+    for cmd in (["mount", "--bind", str(path), str(path)],
+                ["mount", "-o", "remount,bind,ro", str(path)]):
+        res = subprocess.run(cmd, capture_output=True, text=True)
+        if res.returncode != 0:
+            import pytest
+
+            pytest.skip(f"cannot make a read-only bind mount ({res.stderr.strip()})")
+    return lambda: subprocess.run(["umount", str(path)], check=True)

@@ -95,3 +95,68 @@ def test_unreachable_scheduler_is_a_usage_error():
 
     with pytest.raises(UsageError, match="cannot reach the Dask scheduler"):
         DaskExecutor("tcp://127.0.0.1:1", timeout=2)
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.slow
+def test_losing_the_scheduler_ends_the_sweep_in_one_line_and_it_resumes(tmp_path):
+    """SIGKILL the Dask scheduler in the middle of a sweep: one line, exit status 2, the
+    finished chunks kept; a new cluster finishes it, equal to the direct computation."""
+    import subprocess
+    import sys
+
+    f = tmp_path / "long.toml"
+    f.write_text(LONG)
+    out = tmp_path / "o"
+    bin_dir = os.path.dirname(sys.executable)
+
+    def cluster_procs():
+        port = _free_port()
+        address = f"tcp://127.0.0.1:{port}"
+        sched = subprocess.Popen([os.path.join(bin_dir, "dask"), "scheduler", "--host",
+                                  "127.0.0.1", "--port", str(port), "--no-dashboard"],
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        worker = subprocess.Popen([os.path.join(bin_dir, "dask"), "worker", address,
+                                   "--nthreads", "1", "--nworkers", "1", "--no-dashboard"],
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        return address, sched, worker
+
+    address, sched, worker = cluster_procs()
+    cmd = [sys.executable, "-m", "engagerl.cli", "sweep", str(f), "--out", str(out),
+           "--scheduler", address, "--no-progress"]
+    try:
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        deadline = time.monotonic() + 120
+        while len(chunk_files(out)) < 3 and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        sched.kill()
+        _, err = proc.communicate(timeout=120)
+    finally:
+        sched.kill()
+        worker.terminate()
+        worker.wait(30)
+    lines = err.decode().strip().splitlines()
+    assert proc.returncode == 2, err.decode()
+    assert len(lines) == 1 and "lost the Dask scheduler at" in lines[0], err.decode()
+    kept = len(chunk_files(out))
+    assert 3 <= kept < 40 and not temp_files(out)
+
+    address, sched, worker = cluster_procs()
+    try:
+        done = subprocess.run(cmd[:-2] + [address, "--no-progress"], capture_output=True,
+                              text=True, timeout=300)
+    finally:
+        sched.kill()
+        worker.terminate()
+        worker.wait(30)
+    assert done.returncode == 0, done.stderr
+    assert "160/160 settings done" in done.stdout
+    e, _ = reference(spec_of(LONG))
+    np.testing.assert_array_equal(np.stack(results(out)["engagement_runs"].to_numpy()), e)

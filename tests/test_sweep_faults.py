@@ -21,6 +21,7 @@ from _sweep_util import (
     SMALL,
     Tmpfs,
     assert_same_results,
+    bind_read_only,
     chunk_files,
     flip_bit,
     reference,
@@ -330,3 +331,226 @@ def test_worker_deaths_spread_over_a_sweep_do_not_abort_it(tmp_path):
     assert ex.restarts == 4 and len(notes) == 4 and report.complete
     e, _ = reference(spec)
     np.testing.assert_array_equal(np.stack(results(tmp_path / "o")["engagement_runs"]), e)
+
+
+# -- item 8: sizes by arithmetic, before any memory is taken ---------------------------
+def _timed_main(argv):
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    try:
+        code = main(argv)
+    finally:
+        seconds = time.perf_counter() - t0
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+    return code, seconds, peak
+
+
+def test_dry_run_of_a_huge_plan_answers_at_once_in_flat_memory(tmp_path, capsys):
+    f = tmp_path / "huge.toml"
+    f.write_text('[sweep]\nmodel = "meta"\n[random]\nsamples = 100_000_000_000\nmu = [0, 1]\n')
+    main(["sweep", str(f), "--dry-run", "--out", str(tmp_path / "o")])  # imports, warm-up
+    capsys.readouterr()
+    code, seconds, peak = _timed_main(["sweep", str(f), "--dry-run", "--out",
+                                       str(tmp_path / "o"), "--workers", "2"])
+    out = capsys.readouterr().out
+    assert code == 0 and seconds < 1.0 and peak < 20 * 2**20, (seconds, peak)
+    assert "100000000000 settings" in out and "50000000 in all" in out
+    assert "memory: about" in out
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize(("table", "needle"), [
+    ("[grid]\nmu = {start = 0, stop = 1, num = 20_000_000}\n",
+     "20000000 = 2e+07 grid points, more than the limit of 1e+07"),
+    ("[grid]\nmu = {start = 0, stop = 1, num = 10_000}\n"
+     "gamma = {start = 0, stop = 1, num = 10_000}\n", "= 1e+08 grid points"),
+])
+def test_oversized_grids_are_refused_at_once(tmp_path, capsys, table, needle):
+    f = tmp_path / "big.toml"
+    f.write_text('[sweep]\nmodel = "meta"\n' + table)
+    code, seconds, peak = _timed_main(["sweep", str(f), "--dry-run"])
+    assert code == 2 and seconds < 1.0 and peak < 20 * 2**20, (seconds, peak)
+    assert needle in _one_line_error(capsys)
+
+
+def test_runs_and_blocks_beyond_memory_are_refused_with_size_and_limit(tmp_path, capsys):
+    f = tmp_path / "runs.toml"
+    f.write_text('[sweep]\nmodel = "meta"\nruns = 1_000_000_000\n[list]\nmu = [0.1, 0.2]\n')
+    assert main(["sweep", str(f), "--dry-run"]) == 0
+    assert "memory: running would be refused" in capsys.readouterr().out
+    code, seconds, _ = _timed_main(["sweep", str(f), "--out", str(tmp_path / "o"),
+                                    "--workers", "1"])
+    line = _one_line_error(capsys)
+    assert code == 2 and seconds < 1.0
+    assert "1000000000 run(s)" in line and "of memory, more than the limit of" in line
+    assert "use fewer runs" in line and not (tmp_path / "o").exists()
+    f.write_text('[sweep]\nmodel = "meta"\n[task]\nblocks = 1_000_000_000\n')
+    code, seconds, _ = _timed_main(["sweep", str(f), "--dry-run"])
+    assert code == 2 and seconds < 1.0
+    assert "of memory, more than the limit" in _one_line_error(capsys)
+    f.write_text('[sweep]\nmodel = "meta"\nruns = 1_000_000_000\n'
+                 "[random]\nsamples = 100_000_000_000\nmu = [0, 1]\n")
+    assert main(["sweep", str(f), "--dry-run"]) == 2
+    assert "more than the 2^64 run ids" in _one_line_error(capsys)
+
+
+def test_the_memory_cap_is_configurable(tmp_path, capsys, monkeypatch):
+    f = tmp_path / "s.toml"
+    f.write_text(SMALL)
+    monkeypatch.setenv("ENGAGERL_MAX_MEMORY", "1K")
+    assert main(["sweep", str(f), "--out", str(tmp_path / "o"), "--workers", "1"]) == 2
+    line = _one_line_error(capsys)
+    assert "more than the limit of 1.00 KiB (set by ENGAGERL_MAX_MEMORY)" in line \
+        or "more than the limit of 1 KiB (set by ENGAGERL_MAX_MEMORY)" in line, line
+    monkeypatch.setenv("ENGAGERL_MAX_MEMORY", "64M")
+    assert main(["sweep", str(f), "--out", str(tmp_path / "o"), "--workers", "1",
+                 "--no-progress"]) == 0
+
+
+# -- item 9: read-only and full disks, wrong kinds of paths and files ------------------
+@pytest.fixture
+def tmpfs(tmp_path):
+    mounts: list[Tmpfs] = []
+
+    def make(size: str) -> Tmpfs:
+        m = Tmpfs(tmp_path / f"mnt{len(mounts)}", size)
+        mounts.append(m)
+        return m
+
+    yield make
+    for m in mounts:
+        m.unmount()
+
+
+def test_a_read_only_out_is_refused_before_any_work(tmp_path, tmpfs, capsys):
+    fs = tmpfs("1m")
+    fs.remount("ro")
+    f = tmp_path / "s.toml"
+    f.write_text(SMALL)
+    assert main(["sweep", str(f), "--out", str(fs.path / "o"), "--workers", "1"]) == 2
+    line = _one_line_error(capsys)
+    assert "read-only file system" in line and str(fs.path) in line
+
+
+@pytest.mark.parametrize("fault", ["read-only", "full"])
+def test_a_disk_turning_read_only_or_full_mid_sweep_then_resume(tmp_path, tmpfs, capsys,
+                                                                  small_dir, fault):
+    spec = spec_of(SMALL)
+    fs = tmpfs("64k" if fault == "full" else "1m")
+    out = fs.path / "o"
+
+    undo = []
+
+    def go_read_only(unit, res, path):
+        if fault == "read-only" and len(chunk_files(out)) == 6:
+            undo.append(bind_read_only(out))
+
+    with pytest.raises(UsageError) as err:
+        run_sweep(spec, out, chunk_size=1, progress=False, on_chunk=go_read_only)
+    msg = str(err.value)
+    assert "\n" not in msg and "settings are saved; the same command resumes" in msg
+    assert ("the file system is read-only" if fault == "read-only" else "the disk is full") in msg
+    kept = chunk_files(out)
+    assert 0 < len(kept) < 24
+    for u in undo:
+        u()
+    fs.remount("rw,size=4m")
+    assert not temp_files(out)
+    report = run_sweep(spec, out, chunk_size=1, progress=False)
+    assert report.complete and report.rejected == 0
+    assert report.resumed_settings == len(kept)
+    assert_same_results(results(out), results(small_dir))
+
+
+def test_wrong_kinds_of_paths_and_files(tmp_path, capsys):
+    f = tmp_path / "s.toml"
+    f.write_text(SMALL)
+    existing = tmp_path / "existing.csv"
+    existing.write_text("a,b\n")
+    assert main(["sweep", str(f), "--out", str(existing)]) == 2
+    assert "is an existing file; give a directory" in _one_line_error(capsys)
+    binary = tmp_path / "b.toml"
+    binary.write_bytes(bytes(range(256)))
+    assert main(["sweep", str(binary), "--dry-run"]) == 2
+    assert "is a binary file" in _one_line_error(capsys)
+    latin = tmp_path / "l.toml"
+    latin.write_bytes('[sweep]\nmodel = "meta"\ndescription = "\xe9"\n'.encode("latin-1"))
+    assert main(["sweep", str(latin), "--dry-run"]) == 2
+    assert "is not UTF-8 text" in _one_line_error(capsys)
+    assert main(["sweep", str(tmp_path), "--dry-run"]) == 2
+    assert "is a directory" in _one_line_error(capsys)
+    assert main(["sweep", "smo\x00ke", "--dry-run"]) == 2
+    assert "contains a NUL byte" in _one_line_error(capsys)
+
+
+@pytest.mark.parametrize(("name", "bad"), [("a\\u0000b", "'a\\x00b'"), ("two\\nlines", "'two\\nlines'")])
+def test_control_characters_in_a_sweep_name_are_refused(tmp_path, capsys, name, bad):
+    f = tmp_path / "s.toml"
+    f.write_text(SMALL.replace("[sweep]\n", f'[sweep]\nname = "{name}"\n', 1))
+    assert main(["sweep", str(f), "--dry-run"]) == 2
+    line = _one_line_error(capsys)
+    assert f"[sweep] name: {bad} must not contain control characters" in line
+
+
+def test_analyze_into_a_broken_pipe_is_quiet(tmp_path):
+    f = tmp_path / "many.toml"
+    f.write_text('[sweep]\nmodel = "meta"\n[task]\nblock_length = 5\nblocks = 1\n'
+                 "[random]\nsamples = 3000\nmu = [0, 1]\ntau1 = [1, 100]\n")
+    out = tmp_path / "o"
+    assert main(["sweep", str(f), "--out", str(out), "--workers", "1", "--no-progress"]) == 0
+    res = subprocess.run(f"{sys.executable} -m engagerl.cli analyze {out} --top 3000 --no-plot"
+                         " | head -n 2", shell=True, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0 and len(res.stdout.splitlines()) == 2
+    assert res.stderr == "", res.stderr
+
+
+def test_analyze_outputs_are_checked_before_work(tmp_path, small_dir, capsys, tmpfs):
+    assert main(["analyze", str(small_dir), "--plot", str(tmp_path / "no" / "p.png")]) == 2
+    assert "does not exist" in _one_line_error(capsys)
+    assert capsys.readouterr().out == ""  # refused before the table
+    assert main(["analyze", str(small_dir), "--csv", str(tmp_path)]) == 2
+    assert "is a directory" in _one_line_error(capsys)
+    fs = tmpfs("1m")
+    out = _copy(small_dir, fs.path / "o")
+    fs.remount("ro")
+    assert main(["analyze", str(out)]) == 2  # the default plot DIR/performance.png
+    line = _one_line_error(capsys)
+    assert "--plot" in line and "read-only file system" in line
+    assert main(["analyze", str(out), "--no-plot"]) == 0  # reading a read-only sweep is fine
+
+
+# -- item 10: values checked as everywhere else ------------------------------------------
+@pytest.mark.parametrize(("table", "needle"), [
+    ("[params]\ngamma = 2\n", "[params] gamma: gamma=2 is outside its valid range"),
+    ("[params]\nalpha_q = 5\n", "[params] alpha_q: alpha_q=5 is outside its valid range"),
+    ("[grid]\nbeta = [-1, 2]\n", "beta=-1 is outside its valid range"),
+    ("[params]\nbeta = 7\n", "does not use parameter 'beta'"),
+    ("[list]\ntau1 = [10, 0]\n", "tau1=0 is outside its valid range"),
+])
+def test_parameter_values_outside_their_range_are_refused(tmp_path, capsys, table, needle):
+    model = "fixed" if "beta = [" in table else "meta"
+    f = tmp_path / "s.toml"
+    f.write_text(f'[sweep]\nmodel = "{model}"\nseed = 1\n' + table)
+    assert main(["sweep", str(f), "--dry-run"]) == 2
+    assert needle in _one_line_error(capsys)
+
+
+# -- item 17: the declared pyarrow excludes 14.0.0; the docs bind Dask to loopback --------
+def test_pyarrow_floor_and_dask_security_note():
+    from packaging.requirements import Requirement
+
+    if sys.version_info >= (3, 11):
+        import tomllib
+    else:  # pragma: no cover
+        import tomli as tomllib
+
+    root = Path(__file__).resolve().parents[1]
+    extras = tomllib.loads((root / "pyproject.toml").read_text())["project"][
+        "optional-dependencies"]
+    reqs = [Requirement(r) for r in extras["sweep"]]
+    pyarrow = next(r for r in reqs if r.name == "pyarrow")
+    assert not pyarrow.specifier.contains("14.0.0") and pyarrow.specifier.contains("14.0.1")
+    docs = (root / "docs" / "sweeps.md").read_text()
+    assert "0.0.0.0" not in docs and "--host 127.0.0.1" in docs
+    assert "without authentication" in docs and "TLS" in docs

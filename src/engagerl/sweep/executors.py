@@ -339,7 +339,17 @@ class DaskExecutor:
     """A running Dask distributed scheduler; tasks are keyed by the chunk hash."""
 
     def __init__(self, address: str, *, min_workers: int = 1, timeout: float = 60.0,
-                 threads_per_task: int = 1) -> None:
+                 threads_per_task: int = 1, quiet: bool = False) -> None:
+        """``quiet``: silence distributed's own log records (tracebacks of a lost
+        connection) for the rest of the process; failures still end in one line."""
+        if quiet:
+            import logging
+
+            import distributed  # noqa: F401 - configures its loggers, which we then quiet
+
+            for name in ["distributed", *logging.root.manager.loggerDict]:
+                if name.startswith("distributed"):
+                    logging.getLogger(name).setLevel(logging.CRITICAL + 1)
         try:
             from distributed import Client
         except ImportError as exc:  # pragma: no cover - dask is a declared extra
@@ -444,7 +454,7 @@ def available_cores() -> int:
 def make_executor(*, workers: int | None = None, scheduler: str | None = None) -> Executor:
     """The executor the command line asks for (``--workers``, ``--scheduler``)."""
     if scheduler:
-        return DaskExecutor(scheduler, min_workers=workers or 1)
+        return DaskExecutor(scheduler, min_workers=workers or 1, quiet=True)
     n = workers if workers is not None else available_cores()
     if n < 1:
         raise UsageError(f"--workers={n} must be >= 1")

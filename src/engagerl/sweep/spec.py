@@ -298,9 +298,10 @@ class _Ctx:
                 raise UsageError(f"{self.source}: unknown key {k!r} in {where}; "
                                  f"valid keys: {', '.join(valid)}")
 
-    def check_value(self, key: str, name: str, x: float) -> None:
+    def check_value(self, key: str, name: str, x: float, model: str | None = None) -> None:
+        """The engine's own check (range; with `model`, that the model uses it)."""
         try:
-            check_params({name: x})
+            check_params({name: x}, model)
         except UsageError as exc:
             raise self.fail(key, str(exc)) from None
 
@@ -480,7 +481,7 @@ def parse_spec(data: Mapping[str, Any], *, source: str = "<sweep>", default_name
     for pname, value in ctx.table("[params]", data.get("params", {})).items():
         claim("params", pname, swept=False)
         x = ctx.number(f"[params] {pname}", value)
-        ctx.check_value(f"[params] {pname}", pname, x)
+        ctx.check_value(f"[params] {pname}", pname, x, model_name)
         params[pname] = x
 
     grid_table = ctx.table("[grid]", data.get("grid", {}))
