@@ -484,7 +484,8 @@ def test_wrong_kinds_of_paths_and_files(tmp_path, capsys):
     assert "contains a NUL byte" in _one_line_error(capsys)
 
 
-@pytest.mark.parametrize(("name", "bad"), [("a\\u0000b", "'a\\x00b'"), ("two\\nlines", "'two\\nlines'")])
+@pytest.mark.parametrize(("name", "bad"), [("a\\u0000b", "'a\\x00b'"),
+                                           ("two\\nlines", "'two\\nlines'")])
 def test_control_characters_in_a_sweep_name_are_refused(tmp_path, capsys, name, bad):
     f = tmp_path / "s.toml"
     f.write_text(SMALL.replace("[sweep]\n", f'[sweep]\nname = "{name}"\n', 1))
