@@ -553,5 +553,6 @@ def test_pyarrow_floor_and_dask_security_note():
     pyarrow = next(r for r in reqs if r.name == "pyarrow")
     assert not pyarrow.specifier.contains("14.0.0") and pyarrow.specifier.contains("14.0.1")
     docs = (root / "docs" / "sweeps.md").read_text()
-    assert "0.0.0.0" not in docs and "--host 127.0.0.1" in docs
+    commands = [line for line in docs.splitlines() if "dask scheduler" in line]
+    assert commands and all("--host 127.0.0.1" in line for line in commands)
     assert "without authentication" in docs and "TLS" in docs
