@@ -1,7 +1,8 @@
 """Kernel throughput and memory: prints tables (run: python benchmarks/bench_kernel.py).
 
 1. agent-steps/s of every model at R = 1, 1000, 100000 (engagerl bench), and the online
-   agent's time per robot step;
+   agent's time per robot step; the baselines (docs/baselines.md) against their target of
+   10^7 agent-steps/s on 2 threads;
 2. peak memory of a batch against the number of steps (each case in a fresh process):
    without a trace it must not grow with T.
 """
@@ -49,6 +50,15 @@ def main() -> None:
     rows = run_bench(models=args.models.split(",") if args.models else None,
                      sizes=[int(s) for s in args.sizes.split(",")])
     print(format_table(rows))
+    from engagerl.models import BASELINES
+
+    for m in BASELINES:
+        batched = [float(r["agent_steps_per_second"]) for r in rows  # type: ignore[arg-type]
+                   if r["model"] == m and r["steps"] != "online" and int(r["runs"]) >= 1000]
+        if batched:
+            best = max(batched)
+            print(f"baseline {m:<12} best batched {best:.3g} agent-steps/s: "
+                  f"{'meets' if best >= 1e7 else 'BELOW'} the 1e7 target")
     print()
     print("memory against steps (meta, no trace), each in a fresh process:")
     print(memory_table(args.memory_runs))

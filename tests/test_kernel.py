@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from engagerl import kernel
 from engagerl.engine import AgentOptions, replay_log, simulate
-from engagerl.models import MODELS, preset_params
+from engagerl.models import ORIGINAL_MODELS, preset_params
 from engagerl.task import TaskConfig
 
 META = dict(gamma=0.95, alpha_c=0.5, alpha_a=0.2, alpha_q=0.4, tau1=10, tau2=10, mu=0.4,
@@ -117,7 +117,7 @@ def test_continuous_sampling_stays_in_range():
 
 
 @settings(max_examples=25, deadline=None)
-@given(model=st.sampled_from(list(MODELS)),
+@given(model=st.sampled_from(list(ORIGINAL_MODELS)),
        steps=st.lists(st.tuples(st.integers(1, 6), st.integers(-20, 20),
                                 st.floats(-1.5, 1.5)), min_size=1, max_size=60))
 def test_replay_invariants(model, steps):

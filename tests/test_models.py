@@ -11,6 +11,7 @@ from engagerl.engine import simulate
 from engagerl.errors import UsageError
 from engagerl.models import (
     MODELS,
+    ORIGINAL_MODELS,
     get_model,
     param_matrix,
     parse_results,
@@ -31,9 +32,10 @@ GAP_REASON = ("stored row is not a 100-run estimate at its parameters (fixed: st
 
 
 def test_seven_models_are_distinct_rule_triples():
-    triples = {(m.values_rule, m.beta_rule, m.sigma_rule) for m in MODELS.values()}
-    assert len(MODELS) == 7 and len(triples) == 7
-    assert [m.number for m in MODELS.values()] == list(range(1, 8))
+    originals = [MODELS[m] for m in ORIGINAL_MODELS]  # the baselines are tests/test_baselines.py's
+    triples = {(m.values_rule, m.beta_rule, m.sigma_rule) for m in originals}
+    assert len(originals) == 7 and len(triples) == 7
+    assert [m.number for m in originals] == list(range(1, 8))
 
 
 def test_presets():
@@ -54,7 +56,7 @@ def test_presets():
 
 def test_param_matrix_validation():
     assert param_matrix({"beta": np.arange(3.0)}, 3)[:, 0].tolist() == [0.0, 1.0, 2.0]
-    with pytest.raises(UsageError, match="non-finite"):
+    with pytest.raises(UsageError, match="gamma must be finite"):
         param_matrix({"gamma": float("nan")}, 2)
     with pytest.raises(UsageError, match="tau1"):
         param_matrix({"tau1": 0.0}, 1)
@@ -65,7 +67,7 @@ def test_param_matrix_validation():
 @pytest.mark.slow
 @pytest.mark.parametrize("model", [
     pytest.param(m, marks=pytest.mark.xfail(strict=True, reason=GAP_REASON))
-    if m in KNOWN_GAPS else m for m in MODELS])
+    if m in KNOWN_GAPS else m for m in ORIGINAL_MODELS])
 def test_stored_results_within_three_standard_errors(model):
     ref = stored_results()[model]
     res = simulate(model, preset_params(model, "tcds-best"), runs=100, seed=0)
@@ -93,12 +95,12 @@ def test_fixed_row_statistics_are_copied_from_bestmodels_row1(data_dir):
     # No other model shares its statistics between the two tables.
     assert all(new[m][k] != old[m][k] for m in "234567" for k in ("mean_engagement",
                                                                    "ll_action_mean"))
-    assert parse_results((data_dir / "bestModels.csv").read_text()).keys() == MODELS.keys()
+    assert parse_results((data_dir / "bestModels.csv").read_text()).keys() == set(ORIGINAL_MODELS)
 
 
 @pytest.mark.parametrize("model", [
     pytest.param(m, marks=pytest.mark.xfail(strict=True, reason=GAP_REASON))
-    if m in KNOWN_GAPS else m for m in MODELS])
+    if m in KNOWN_GAPS else m for m in ORIGINAL_MODELS])
 def test_stored_ll_action_within_three_standard_errors(model):
     """ll_action of bestModels100.csv: the mean over runs of sum_t log max(P(a*), 1e-100).
 

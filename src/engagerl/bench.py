@@ -12,7 +12,7 @@ import numba
 from engagerl.agent import OnlineAgent
 from engagerl.engine import simulate
 from engagerl.errors import UsageError
-from engagerl.models import MODELS, preset_params
+from engagerl.models import MODELS, best_preset, preset_params
 from engagerl.task import TaskConfig
 
 
@@ -23,7 +23,7 @@ def _peak_rss_mib() -> float:
 
 def online_step_us(model: str = "meta", steps: int = 20000) -> float:
     """Mean time of one :meth:`OnlineAgent.learn` call (learn + decide, R = 1), in us."""
-    agent = OnlineAgent(model, preset="tcds-best", seed=0)
+    agent = OnlineAgent(model, preset=best_preset(model), seed=0)
     agent.act()
     agent.learn(0.0)  # compile / load outside the timing
     t0 = time.perf_counter()
@@ -56,7 +56,7 @@ def run_bench(models: list[str] | None = None, sizes: list[int] | None = None,
     task = TaskConfig(block_length=max(1, steps // blocks), blocks=blocks)
     rows: list[dict[str, object]] = []
     for m in names:
-        params = preset_params(m, "tcds-best")
+        params = preset_params(m, best_preset(m))  # tuned for the baselines
         simulate(m, params, runs=2, task=task)  # compile / load the kernel
         for R in sizes:
             best = 0.0

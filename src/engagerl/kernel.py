@@ -1,6 +1,6 @@
 """The hot path: the agent's step loop, shared by batched runs, replays and the online agent.
 
-One step follows the original's order (SPEC.md A.2): the task answers the decision taken at
+One step keeps the original's order (docs/model.md#one-step): the task answers the decision taken at
 the end of the previous step; the reward averages and meta-parameters move (Eq. 7-8 of the
 seed paper); KTD-Q, Q-learning (Eq. 1-2), the critic (Eq. 5) and the actor (Eq. 6) learn;
 then the next decision is taken (softmax, Eq. 3; Gaussian exploration, Eq. 4).
@@ -29,11 +29,18 @@ from engagerl.headpose import headpose_respond
 from engagerl.models import (
     B_META1,
     B_META2,
+    PARAM_INDEX,
+    S_ARM_VAR,
+    S_EPSILON,
     S_FIXED,
     S_KALMAN,
     S_META1,
     S_SIGMA2Q,
     S_SIGMA2Q_META1,
+    SEL_DTS,
+    SEL_EPSILON,
+    SEL_SOFTMAX,
+    SEL_SWUCB,
     V_KALMAN_BONUS,
     V_KALMAN_UNCERTAINTY,
     V_Q_SIGMA2,
@@ -58,6 +65,9 @@ from engagerl.task import (
 # Parameter columns (same order as models.PARAM_NAMES).
 P_BETA, P_GAMMA, P_ALPHA_Q, P_ALPHA_C, P_ALPHA_A, P_SIGMA, P_GAIN, P_BONUS = range(8)
 P_ETA, P_KAPPA, P_VAR_OBS, P_TAU1, P_TAU2, P_MU = range(8, 14)
+# The baselines' parameters (docs/baselines.md).
+P_EPS0, P_EPS_DECAY, P_EPS_MIN, P_BANDIT_DISCOUNT, P_UCB_C, P_WINDOW, P_TS_SCALE = range(14, 21)
+assert PARAM_INDEX["mu"] == P_MU and PARAM_INDEX["ts_scale"] == P_TS_SCALE
 
 # Option flags (int vector `opts`).
 O_VALUES, O_BETA, O_SIGMA, O_KALMAN, O_CACLA, O_CONTINUOUS, O_HEADPOSE = range(7)
@@ -68,12 +78,17 @@ O_NEED_S2Q, O_NEED_M1, O_NEED_M2 = 7, 8, 9
 # Meta sigma from the trend (seed paper's Eq. 8 as printed: sigma = G(mu tau2 Delta r_long) =
 # G(mu (r_short - r_long))) instead of the accumulated m1 of the TCDS code (0, the default).
 O_SIGMA_TREND = 10
-N_OPTS = 11
+# The selection rule (models.SEL_*: softmax, epsilon-greedy, D-UCB, SW-UCB, D-TS) and whether
+# the per-arm reward statistics are kept.
+O_SELECT, O_NEED_ARMS = 11, 12
+N_OPTS = 13
 
 # Scalars of the learned state (array `sc`), kept between calls of the online agent.
 (C_R_SHORT, C_R_LONG, C_R_HAT, C_M1, C_M2, C_BETA, C_SIGMA, C_V, C_DELTA, C_DELTA_Q, C_E,
  C_E_HAT, C_A, C_THETA, C_J, C_MU_TAB) = range(16)
-N_SCALARS = 16
+# epsilon-greedy's eps_0 d^t for the next decision; rewards entered in the arm statistics.
+C_EPS_SCALE, C_ARM_T = 16, 17
+N_SCALARS = 18
 
 SIGMA_FLOOR = 0.1
 SIGMOID_RATIO = 19.0  # sigma(0) = sigma_max / 20: sigma_0 = 1 for a range of 200
@@ -103,7 +118,13 @@ N_REPLAY = 48
 # Layout of the per-run work vector `vec` for A actions and G grid points.
 @numba.njit(cache=True)
 def vec_layout(A: int, G: int):
-    """Offsets (Q, ACT, softmax weights, sigma^2_Q, v, P, L, Y, grid buffer, H table, size)."""
+    """Offsets (Q, ACT, softmax weights, sigma^2_Q, v, P, L, Y, grid buffer, H table, arm
+    statistics, size).
+
+    The arm statistics are N_j, S_j (sum of rewards), Q_j (sum of squared rewards) per arm,
+    discounted or over SW-UCB's window; that window's (action, reward) ring buffer follows
+    ``size`` (2 tau numbers, allocated only for SW-UCB).
+    """
     q = 0
     act = q + A
     w = act + A
@@ -114,19 +135,27 @@ def vec_layout(A: int, G: int):
     Y = L + A * A
     g = Y + 3 * A + 1  # Y: the 2A + 1 sigma-point outputs, then the A Kalman gains
     h = g + G
-    return q, act, w, s2q, kv, P, L, Y, g, h, h + G
+    arms = h + G
+    return q, act, w, s2q, kv, P, L, Y, g, h, arms, arms + 3 * A
 
 
-def new_state(n_features: int, n_actions: int, n_grid: int, sigma2q_init: float):
-    """Fresh learned state (weights at 0, P = I, sigma^2_Q at its initial value)."""
-    return _new_state(n_features, n_actions, n_grid, sigma2q_init)
+def new_state(n_features: int, n_actions: int, n_grid: int, sigma2q_init: float,
+              n_window: int = 0):
+    """Fresh learned state (weights at 0, P = I, sigma^2_Q at its initial value); ``n_window``
+    slots for SW-UCB's window (:func:`window_slots`)."""
+    return _new_state(n_features, n_actions, n_grid, sigma2q_init, n_window)
+
+
+def window_slots(p: np.ndarray, opts: np.ndarray) -> int:
+    """Length of the (action, reward) window a run of these parameters and options keeps."""
+    return int(p[P_WINDOW]) if opts[O_SELECT] == SEL_SWUCB else 0
 
 
 @numba.njit(cache=True)
-def _new_state(n_features, n_actions, n_grid, sigma2q_init):
+def _new_state(n_features, n_actions, n_grid, sigma2q_init, n_window):
     W = np.zeros((2 * n_actions + 1, n_features))
     off = vec_layout(n_actions, n_grid)
-    vec = np.zeros(off[10])
+    vec = np.zeros(off[11] + 2 * n_window)
     for j in range(n_actions):
         vec[off[3] + j] = sigma2q_init
         vec[off[5] + j * n_actions + j] = 1.0
@@ -135,11 +164,29 @@ def _new_state(n_features, n_actions, n_grid, sigma2q_init):
     return W, vec, sc
 
 
+@numba.njit(cache=True, inline="always")
+def ucb_index(s_j: float, n_j: float, log_n: float, c: float) -> float:
+    """D-UCB / SW-UCB index S_j / N_j + c sqrt(log n / N_j) (Garivier & Moulines 2011, Eq. 1-2
+    and 3-4, with c = 2 B sqrt(xi)); an arm with N_j = 0 comes first."""
+    if n_j > 0.0:
+        return s_j / n_j + c * math.sqrt(log_n / n_j)
+    return np.inf
+
+
+@numba.njit(cache=True, inline="always")
+def arm_variance(n_j: float, s_j: float, q_j: float) -> float:
+    """Reward variance of an arm from its (discounted or windowed) N_j, S_j, Q_j; 0 if unseen."""
+    if n_j > 0.0:
+        m = s_j / n_j
+        return max(q_j / n_j - m * m, 0.0)
+    return 0.0
+
+
 # ---------------------------------------------------------------------------------------
 # Scalar pieces of the equations.
 @numba.njit(cache=True, inline="always")
 def sigmoid_width(sigma_max: float, x: float) -> float:
-    """sigma_max / (1 + 19 exp(x)): the sigma rules of SPEC.md A.3 (x = -g P_aa, g m, ...)."""
+    """sigma_max / (1 + 19 exp(x)) (x = -g P_aa, g m, ...); docs/model.md#the-seven-models."""
     return sigma_max / (1.0 + SIGMOID_RATIO * math.exp(x))
 
 
@@ -152,7 +199,7 @@ def saturation_point(sigma_max: float) -> float:
 @numba.njit(cache=True, inline="always")
 def softmax_value(rule: int, q: float, v: float, p_aa: float, s2q: float, bonus: float
                   ) -> float:
-    """What the softmax is taken over, per model (SPEC.md A.3 'values for softmax')."""
+    """What the softmax is taken over, per model (docs/model.md#the-seven-models)."""
     if rule == V_KALMAN_BONUS:
         return v + bonus * p_aa
     if rule == V_Q_SIGMA2:
@@ -169,7 +216,7 @@ def beta_from_meta(m: float) -> float:
 
 
 # ---------------------------------------------------------------------------------------
-# KTD-Q (Geist, Pietquin & Fricout 2009), deterministic case; SPEC.md A.2 step 3.
+# KTD-Q (Geist, Pietquin & Fricout 2009), deterministic case; docs/model.md#ktd-q.
 @numba.njit(cache=True, inline="always")
 def ktd_update(vec, kv, P, L, Y, n, a, r, gamma, kappa, var_obs):
     """Sigma-point update of the action values vec[kv:] and their covariance vec[P:]."""
@@ -311,6 +358,96 @@ def grid_logprob(center, sigma, x, pmin, step, n_grid):
 
 
 # ---------------------------------------------------------------------------------------
+# The baselines' selection rules (docs/baselines.md).
+@numba.njit(cache=True, inline="always")
+def select_baseline(vec, o_q, o_w, o_arm, A, rule, eps_scale, eps_min, ucb_c, ts_scale, win,
+                    arm_t, key, draw, rec_a, t, a_prev):
+    """The action of a baseline: (a, the trace's beta, exploratory step?, stream key).
+
+    * epsilon-greedy ([6] of the seed paper): eps_t = max(eps_min, eps_0 d^t); with
+      probability eps_t a uniform action (and, in the caller, a uniform parameter), else the
+      first maximum of Q. The trace's beta holds eps_t.
+    * D-UCB / SW-UCB (Garivier & Moulines 2011): the first maximum of
+      S_j / N_j + c sqrt(log n / N_j), n = sum_j N_j (discounted) or min(t, tau) (window).
+    * D-TS (after Raj & Kalyani 2017, with Gaussian posteriors): the maximum of one draw per
+      arm from N(S_j / (N_j + 1), s^2 / (N_j + 1)) (discounted statistics, a prior of one
+      pseudo-observation at 0).
+    ``vec[o_w:]`` gets the action's probabilities where they are known (epsilon-greedy), else
+    a one-hot vector on the chosen action.
+    """
+    beta = 0.0
+    explore = False
+    a = a_prev
+    if rule == SEL_EPSILON:
+        eps = max(eps_min, eps_scale)
+        beta = eps
+        g = 0
+        for j in range(1, A):
+            if vec[o_q + j] > vec[o_q + g]:
+                g = j
+        if draw:
+            key += GOLDEN
+            explore = to_unit(mix64(key)) < eps
+            if explore:
+                key += GOLDEN
+                a = min(int(to_unit(mix64(key)) * A), A - 1)
+            else:
+                a = g
+        elif t + 2 < rec_a.shape[0]:
+            a = rec_a[t + 2]
+        for j in range(A):
+            vec[o_w + j] = eps / A + (1.0 - eps if j == g else 0.0)
+        return a, beta, explore, key
+    if rule == SEL_DTS:
+        g = 0
+        if draw:
+            best = -np.inf
+            rad = 0.0
+            ang = 0.0
+            for j in range(A):
+                if j % 2 == 0:  # Box-Muller: one pair of normals for two arms
+                    key += GOLDEN
+                    u1 = to_unit(mix64(key))
+                    key += GOLDEN
+                    u2 = to_unit(mix64(key))
+                    rad = math.sqrt(-2.0 * math.log(u1))
+                    ang = 2.0 * math.pi * u2
+                    z = rad * math.cos(ang)
+                else:
+                    z = rad * math.sin(ang)
+                n1 = vec[o_arm + j] + 1.0
+                x = vec[o_arm + A + j] / n1 + ts_scale * z / math.sqrt(n1)
+                if x > best:
+                    best = x
+                    g = j
+            a = g
+        elif t + 2 < rec_a.shape[0]:
+            a = rec_a[t + 2]
+    else:  # D-UCB, SW-UCB
+        if rule == SEL_SWUCB:
+            n = float(min(arm_t, win))
+        else:
+            n = 0.0
+            for j in range(A):
+                n += vec[o_arm + j]
+        log_n = math.log(n) if n > 1.0 else 0.0
+        best = -np.inf
+        g = 0
+        for j in range(A):
+            x = ucb_index(vec[o_arm + A + j], vec[o_arm + j], log_n, ucb_c)
+            if x > best:
+                best = x
+                g = j
+        if draw:
+            a = g
+        elif t + 2 < rec_a.shape[0]:
+            a = rec_a[t + 2]
+    for j in range(A):
+        vec[o_w + j] = 1.0 if j == a else 0.0
+    return a, beta, explore, key
+
+
+# ---------------------------------------------------------------------------------------
 # The loop.
 @numba.njit(cache=True)
 def agent_run(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star,
@@ -333,7 +470,7 @@ def agent_run(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star,
     """
     A = W.shape[0] // 2
     n_grid = int(math.floor((tv[T_PMAX] - tv[T_PMIN]) / tv[T_STEP] + 0.5)) + 1
-    o_q, o_act, o_w, o_s2q, o_kv, o_P, o_L, o_Y, o_g, o_h, _size = vec_layout(A, n_grid)
+    o_q, o_act, o_w, o_s2q, o_kv, o_P, o_L, o_Y, o_g, o_h, o_arm, o_buf = vec_layout(A, n_grid)
     # Parameters and options as scalars.
     beta_fixed = p[P_BETA]
     gamma = p[P_GAMMA]
@@ -360,6 +497,16 @@ def agent_run(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star,
     need_m1 = opts[O_NEED_M1] != 0
     need_m2 = opts[O_NEED_M2] != 0
     sigma_trend = opts[O_SIGMA_TREND] != 0
+    select_rule = opts[O_SELECT]
+    need_arms = opts[O_NEED_ARMS] != 0
+    eps_decay = p[P_EPS_DECAY]
+    eps_min = p[P_EPS_MIN]
+    d_arm = p[P_BANDIT_DISCOUNT]
+    ucb_c = p[P_UCB_C]
+    ts_scale = p[P_TS_SCALE]
+    win = int(p[P_WINDOW]) if select_rule == SEL_SWUCB else 0
+    if vec.shape[0] < o_buf + 2 * win:
+        raise ValueError("the state has no room for the SW-UCB window (kernel.window_slots)")
     eta1 = tv[T_ETA1]
     eta2 = tv[T_ETA2]
     width = tv[T_WIDTH]
@@ -389,6 +536,9 @@ def agent_run(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star,
     theta = sc[C_THETA]
     j_theta = int(sc[C_J])
     mu_tab = sc[C_MU_TAB]
+    eps_scale = p[P_EPS0] if init else sc[C_EPS_SCALE]
+    arm_t = int(sc[C_ARM_T])
+    explore = False
     sum_e = 0.0
     sum_r = 0.0
     r = 0.0
@@ -427,6 +577,25 @@ def agent_run(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star,
             if need_m2:
                 r_hat += (r - r_hat) / tau2
                 m2 += mu * (r_short - r_hat)
+            # -- 2b. the bandit baselines' arm statistics N_j, S_j, Q_j (docs/baselines.md) ----
+            if need_arms:
+                if select_rule == SEL_SWUCB:  # the last `win` (a, r): drop the oldest
+                    slot = arm_t % win
+                    if arm_t >= win:
+                        a_old = int(vec[o_buf + slot])
+                        r_old = vec[o_buf + win + slot]
+                        vec[o_arm + a_old] -= 1.0
+                        vec[o_arm + A + a_old] -= r_old
+                        vec[o_arm + 2 * A + a_old] -= r_old * r_old
+                    vec[o_buf + slot] = a
+                    vec[o_buf + win + slot] = r
+                else:  # discounted: every arm's statistics decay by the discount
+                    for j in range(3 * A):
+                        vec[o_arm + j] *= d_arm
+                vec[o_arm + a] += 1.0
+                vec[o_arm + A + a] += r
+                vec[o_arm + 2 * A + a] += r * r
+                arm_t += 1
             # -- 3. KTD-Q ------------------------------------------------------------------
             if kalman:
                 ktd_update(vec, o_kv, o_P, o_L, o_Y, A, a, r, gamma, kappa, var_obs)
@@ -488,51 +657,59 @@ def agent_run(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star,
             grow = 1.0 + eta
             for k in range(A * A):
                 vec[o_P + k] *= grow
-        if beta_rule == B_META1:
-            beta = beta_from_meta(m1)
-        elif beta_rule == B_META2:
-            beta = beta_from_meta(m2)
-        else:
-            beta = beta_fixed
-        total = 0.0
-        for j in range(A):
-            v = softmax_value(values_rule, vec[o_q + j], vec[o_kv + j], vec[o_P + j * A + j],
-                              vec[o_s2q + j], bonus)
-            x = math.exp(min(beta * v, LOGIT_CAP))  # Eq. 3, as the original: no shift
-            vec[o_w + j] = x
-            total += x
-        if not (total > 0.0 and total < np.inf):
-            # Every term under- or overflowed (the original would give NaN): shift by the max.
-            vmax = -np.inf
-            for j in range(A):
-                v = softmax_value(values_rule, vec[o_q + j], vec[o_kv + j],
-                                  vec[o_P + j * A + j], vec[o_s2q + j], bonus)
-                vec[o_w + j] = beta * v
-                vmax = max(vmax, beta * v)
+        if select_rule == SEL_SOFTMAX:
+            if beta_rule == B_META1:
+                beta = beta_from_meta(m1)
+            elif beta_rule == B_META2:
+                beta = beta_from_meta(m2)
+            else:
+                beta = beta_fixed
             total = 0.0
             for j in range(A):
-                x = math.exp(vec[o_w + j] - vmax)
+                v = softmax_value(values_rule, vec[o_q + j], vec[o_kv + j], vec[o_P + j * A + j],
+                                  vec[o_s2q + j], bonus)
+                x = math.exp(min(beta * v, LOGIT_CAP))  # Eq. 3, as the original: no shift
                 vec[o_w + j] = x
                 total += x
-        # The action: drawn (first cumulative weight reaching u * total) or recorded.
-        if draw:
-            key += GOLDEN
-            target = to_unit(mix64(key)) * total
-            a = -1
-            c = 0.0
-            for j in range(A):
-                c += vec[o_w + j]
-                if c >= target:
-                    a = j
-                    break
-            if a < 0:  # rounding left the cumulative sum short of target: last positive
-                for j in range(A - 1, -1, -1):
-                    if vec[o_w + j] > 0.0:
+            if not (total > 0.0 and total < np.inf):
+                # Every term under- or overflowed (the original would give NaN): shift by the max.
+                vmax = -np.inf
+                for j in range(A):
+                    v = softmax_value(values_rule, vec[o_q + j], vec[o_kv + j],
+                                      vec[o_P + j * A + j], vec[o_s2q + j], bonus)
+                    vec[o_w + j] = beta * v
+                    vmax = max(vmax, beta * v)
+                total = 0.0
+                for j in range(A):
+                    x = math.exp(vec[o_w + j] - vmax)
+                    vec[o_w + j] = x
+                    total += x
+            # The action: drawn (first cumulative weight reaching u * total) or recorded.
+            if draw:
+                key += GOLDEN
+                target = to_unit(mix64(key)) * total
+                a = -1
+                c = 0.0
+                for j in range(A):
+                    c += vec[o_w + j]
+                    if c >= target:
                         a = j
                         break
-        elif t + 2 < rec_a.shape[0]:
-            a = rec_a[t + 2]
-        # Its exploration width (SPEC.md A.3), floored at 0.1.
+                if a < 0:  # rounding left the cumulative sum short of target: last positive
+                    for j in range(A - 1, -1, -1):
+                        if vec[o_w + j] > 0.0:
+                            a = j
+                            break
+            elif t + 2 < rec_a.shape[0]:
+                a = rec_a[t + 2]
+        else:
+            a, beta, explore, key = select_baseline(
+                vec, o_q, o_w, o_arm, A, select_rule, eps_scale, eps_min, ucb_c, ts_scale,
+                win, arm_t, key, draw, rec_a, t, a)
+            total = 1.0
+            if select_rule == SEL_EPSILON:
+                eps_scale *= eps_decay
+        # Its exploration width (docs/model.md#the-seven-models), floored at 0.1.
         if sigma_rule == S_FIXED:
             sigma = sigma_fixed
         elif sigma_rule == S_KALMAN:
@@ -542,16 +719,36 @@ def agent_run(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star,
         elif sigma_rule == S_SIGMA2Q_META1:
             sigma = sigmoid_width(sigma_max, -gain * vec[o_s2q + a]) + sigmoid_width(
                 sigma_max, gain * m1)
+        elif sigma_rule == S_ARM_VAR:  # G(-g var_a), the chosen arm's reward variance
+            sigma = sigmoid_width(sigma_max, -gain * arm_variance(
+                vec[o_arm + a], vec[o_arm + A + a], vec[o_arm + 2 * A + a]))
+        elif sigma_rule == S_EPSILON:
+            sigma = 0.0  # no Gaussian: a uniform draw when exploring, the actor's mean otherwise
         else:
             if sigma_trend:  # G(mu tau2 Delta r_long): the trend, not the accumulated level
                 x = gain * mu * (r_short - (r_long if sigma_rule == S_META1 else r_hat))
             else:
                 x = gain * (m1 if sigma_rule == S_META1 else m2)
             sigma = SIGMA_FLOOR if x > x_sat else sigmoid_width(sigma_max, x)
-        sigma = max(sigma, SIGMA_FLOOR)
+        if sigma_rule != S_EPSILON:
+            sigma = max(sigma, SIGMA_FLOOR)
         # The parameter (Eq. 4): drawn on the grid or Gaussian clipped to the range, or recorded.
         center = vec[o_act + a]
-        if draw:
+        if draw and sigma_rule == S_EPSILON:
+            if explore:  # uniform on the range (on the grid: a uniform grid point)
+                key += GOLDEN
+                u = to_unit(mix64(key))
+                if continuous:
+                    theta = pmin + u * (pmax - pmin)
+                else:
+                    j_theta = min(int(u * n_grid), n_grid - 1)
+                    theta = pmin + j_theta * step
+            elif continuous:
+                theta = min(max(center, pmin), pmax)
+            else:  # the grid point nearest the actor's mean
+                j_theta = min(max(int(math.floor((center - pmin) / step + 0.5)), 0), n_grid - 1)
+                theta = pmin + j_theta * step
+        elif draw:
             key += GOLDEN
             u = to_unit(mix64(key))
             if continuous:
@@ -596,13 +793,16 @@ def agent_run(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star,
             if t + 2 < rec_a.shape[0]:
                 rp[row, RP_SIGMA] = sigma
                 rp[row, RP_LL_A] = math.log(max(vec[o_w + a] / total, PROB_FLOOR))
-                if continuous:
+                if sigma_rule == S_EPSILON:
+                    rp[row, RP_LL_P] = np.nan  # a mixture with a point mass: no density
+                elif continuous:
                     z = (theta - center) / sigma
                     rp[row, RP_LL_P] = -0.5 * z * z - math.log(sigma * math.sqrt(2.0 * math.pi))
                 else:
                     rp[row, RP_LL_P] = grid_logprob(center, sigma, theta, pmin, step, n_grid)
-            else:
-                rp[row, RP_SIGMA] = np.nan
+            else:  # no recorded next decision: the sigma the final variables give (for the
+                # action-dependent rules, that of the last executed action), as the log has it
+                rp[row, RP_SIGMA] = sigma
                 rp[row, RP_LL_A] = np.nan
                 rp[row, RP_LL_P] = np.nan
     # Keep the learned scalars for a later call.
@@ -622,6 +822,8 @@ def agent_run(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star,
     sc[C_THETA] = theta
     sc[C_J] = j_theta
     sc[C_MU_TAB] = mu_tab
+    sc[C_EPS_SCALE] = eps_scale
+    sc[C_ARM_T] = arm_t
     return sum_e, sum_r, key
 
 
@@ -641,7 +843,8 @@ def simulate_batch(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s_va
     no_rec_f = np.zeros(1)
     no_rp = np.zeros((0, N_REPLAY))
     for i in numba.prange(R):
-        W, vec, sc = _new_state(n_features, n_actions, n_grid, sigma2q_init)
+        n_window = int(params[i, P_WINDOW]) if opts[O_SELECT] == SEL_SWUCB else 0
+        W, vec, sc = _new_state(n_features, n_actions, n_grid, sigma2q_init, n_window)
         sc[C_E] = tv[T_E0]
         sc[C_E_HAT] = tv[T_E0]
         hrng = np.empty(2, dtype=np.uint64)
