@@ -555,4 +555,6 @@ def test_pyarrow_floor_and_dask_security_note():
     docs = (root / "docs" / "sweeps.md").read_text()
     commands = [line for line in docs.splitlines() if "dask scheduler" in line]
     assert commands and all("--host 127.0.0.1" in line for line in commands)
-    assert "without authentication" in docs and "TLS" in docs
+    prose = " ".join(docs.split())
+    assert "runs whatever code any client that reaches it sends, without authentication" in prose
+    assert "use TLS with client certificates" in prose
