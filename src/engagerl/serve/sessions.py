@@ -361,7 +361,9 @@ class Session:
         d = self.decision
         return {"id": self.id, "label": self.config.label, "model": self.config.model,
                 "preset": None if self.config.experiment else self.config.preset,
-                "experiment": self.config.experiment, "params": self.agent.params,
+                "experiment": self.config.experiment,
+                "params": {k: v for k, v in self.agent.params.items()
+                           if k in self.agent.model.uses},
                 "seed": self.config.seed, "created": self.created, "step": self.step,
                 "decision": {"action": d.action, "param": d.param},
                 "beta": self.agent.beta, "sigma": self.agent.sigma,
