@@ -23,6 +23,7 @@ THIS = Path(__file__).resolve()
 # A specification outside the repository, which its readers cannot open (spelled in two
 # pieces so that this file does not cite it).
 UNPUBLISHED = "SPEC" + ".md"
+OUTSIDE = "../" + "shared/"  # the folder it lives in, beside the checkout
 CITATION = re.compile(r"docs/model\.md#([A-Za-z0-9_-]+)")
 # Sections that code and the other pages are told to cite by name.
 STABLE_ANCHORS = ("task", "one-step", "models", "meta-learning", "sigma-rules", "ktd-q",
@@ -154,7 +155,7 @@ def test_no_file_cites_the_unpublished_specification() -> None:
         if text is None:
             continue
         for i, line in enumerate(text.splitlines(), start=1):
-            if UNPUBLISHED in line or "../shared/" in line:
+            if UNPUBLISHED in line or OUTSIDE in line:
                 bad.append(f"{path.relative_to(ROOT)}:{i}: {line.strip()[:100]}")
     assert not bad, ("cite docs/model.md#<section> instead of a file outside the repository:\n"
                      + "\n".join(bad))
