@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 import stat
 import sys
@@ -278,6 +279,12 @@ def test_restart_continues_exactly(state_dir, snapshot_every):
     store, client = open_client(state_dir, snapshot_every=snapshot_every)
     try:
         assert client.get(f"/sessions/{sid}").json()["step"] == 23
+        # every learned value and the random streams' position, not only the decisions
+        at23 = OnlineAgent("hybrid", preset="tcds-best", seed=21)
+        at23.act()
+        for r in rs[:23]:
+            at23.learn(r)
+        assert client.get(f"/sessions/{sid}/agent-state").json() == at23.state()
         got += [learn(client, sid, reward=r)["decision"] for r in rs[23:]]
         assert got == [{"action": d.action, "param": d.param} for d in expected]
         trials = client.get(f"/sessions/{sid}/trials").json()["trials"]
@@ -285,6 +292,27 @@ def test_restart_continues_exactly(state_dir, snapshot_every):
         assert [t["reward"] for t in trials[1:]] == rs
     finally:
         close_client(store, client)
+
+
+def test_learn_is_answered_after_its_log_line_is_synced(api, monkeypatch):
+    """The reply to a learn comes after the fdatasync of a log holding that step's line."""
+    import engagerl.sessionlog as sessionlog
+
+    sid = create(api, model="meta", seed=2)["id"]
+    synced: list[bytes] = []
+    real_sync = sessionlog._sync
+
+    def spy(fd: int) -> None:
+        real_sync(fd)
+        synced.append(os.pread(fd, 1 << 20, 0))
+
+    monkeypatch.setattr(sessionlog, "_sync", spy)
+    for k in range(1, 4):
+        out = learn(api, sid, reward=0.1 * k)
+        assert synced, "answered without a sync"
+        last = synced[-1].decode().splitlines()[-1].split(",")
+        assert int(last[0]) == out["step"] == k and float(last[4]) == 0.1 * k
+        synced.clear()
 
 
 def test_edited_log_is_refused(state_dir):
