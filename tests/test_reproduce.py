@@ -108,7 +108,7 @@ def test_reproduce_rejects_a_file_as_output(tmp_path, capsys):
     f = tmp_path / "file"
     f.write_text("x")
     assert main(["reproduce", "--quick", "--out", str(f), "--no-progress"]) == 2
-    assert "not a directory" in capsys.readouterr().err
+    assert "is an existing file" in capsys.readouterr().err
     assert main(["reproduce", "--quick", "--config", "nope", "--out", str(tmp_path / "o"),
                  "--no-progress"]) == 2
 
@@ -200,3 +200,58 @@ def test_meta_sigma_rule_is_a_named_setting():
     assert not np.allclose(level.trace["sigma"], eq8.trace["sigma"])
     assert base.agent_options().sigma_trend is False
     assert base.with_changes(meta_sigma="eq8").agent_options().sigma_trend is True
+
+
+def test_parse_seeds():
+    from engagerl.errors import UsageError
+    from engagerl.experiments.seeds import parse_seeds
+
+    assert parse_seeds("0-3") == [0, 1, 2, 3]
+    assert parse_seeds("5,1, 9") == [5, 1, 9]
+    assert parse_seeds("0-2,7") == [0, 1, 2, 7]
+    for bad in ("3-1", "a", "", "1,1", "-2", "0-"):
+        with pytest.raises(UsageError, match="--seeds"):
+            parse_seeds(bad)
+
+
+def test_iqr_overlap_by_hand():
+    from engagerl.experiments.seeds import iqr_overlap
+
+    assert iqr_overlap(0.0, 2.0, 1.0, 3.0) == pytest.approx(1.0 / 3.0)  # [1, 2] of [0, 3]
+    assert iqr_overlap(0.0, 1.0, 2.0, 3.0) == 0.0
+    assert iqr_overlap(1.0, 2.0, 1.0, 2.0) == 1.0
+    assert iqr_overlap(0.0, 0.0, 0.0, 0.0) == 1.0  # Table IV, D = 1: both quartiles 0
+    assert iqr_overlap(0.0, 1.0, 0.0, 0.0) == 1.0  # the paper's point inside our range
+    assert iqr_overlap(1.0, 3.0, 0.0, 0.0) == 0.0
+
+
+def test_expected_spread_of_identical_runs_is_a_point():
+    from engagerl.experiments.seeds import expected_spread
+
+    # every run has the paper's own means: each resample scores the paper's 39/40
+    row = np.array([t.cell(d, "mean") for t in TABLES for d in t.durations])
+    sp = expected_spread(np.tile(row, (30, 1)), list(range(1, 11)), runs=10, draws=50)
+    assert sp.pooled_hits == 39 and set(sp.hits.tolist()) == {39}
+
+
+def test_reproduce_seeds_reports_the_distribution(tmp_path, capsys):
+    out = tmp_path / "seeds"
+    assert main(["reproduce", "--quick", "--seeds", "2-3", "--out", str(out),
+                 "--no-progress"]) == 0
+    text = capsys.readouterr().out
+    assert "over 2 seeds" in text and "10-run sampling alone" in text
+    with (out / "tables" / "seed_scores.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["seed"] for r in rows] == ["2", "3"]
+    report = (out / "report.md").read_text()
+    assert "## Scores over seeds" in report and "(seed 2)" in report
+    # seed 2's row equals a plain reproduction at seed 2
+    assert main(["reproduce", "--quick", "--seed", "2", "--out", str(tmp_path / "one"),
+                 "--no-progress"]) == 0
+    hits = re.search(r"Tables I-IV: (\d+)/40", capsys.readouterr().out)
+    assert hits is not None and rows[0]["hits"] == hits.group(1)
+    assert main(["reproduce", "--quick", "--seed", "1", "--seeds", "0-1", "--out",
+                 str(tmp_path / "x"), "--no-progress"]) == 2
+    assert "not both" in capsys.readouterr().err
+    assert main(["reproduce", "--quick", "--seeds", "4-2", "--out", str(tmp_path / "y"),
+                 "--no-progress"]) == 2

@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from engagerl.errors import UsageError
 from engagerl.io import check_output_dir
 
 
@@ -35,14 +36,26 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
     exp = get_config(args.config)
     out = check_output_dir(args.out)
-    res = reproduce(exp, out, seed=args.seed, quick=args.quick, progress=not args.no_progress)
+    seeds = None
+    if args.seeds is not None:
+        from engagerl.experiments.seeds import parse_seeds
+
+        if args.seed is not None:
+            raise UsageError("give --seed or --seeds, not both (--seeds 0-9 reports the first "
+                             "seed's figures and tables, and the score at every seed)")
+        seeds = parse_seeds(args.seeds)
+    seed = seeds[0] if seeds else (args.seed if args.seed is not None else 0)
+    res = reproduce(exp, out, seed=seed, quick=args.quick, progress=not args.no_progress,
+                    seeds=seeds)
     n_pass = sum(c.passed for c in res.claims)
-    print(f"reproduction of the seed paper (configuration {exp.name}, seed {args.seed}"
+    print(f"reproduction of the seed paper (configuration {exp.name}, seed {seed}"
           f"{', quick' if args.quick else ''}) written to {out} in {res.seconds:.1f} s")
     print(f"  Tables I-IV: {res.score.hits}/{res.score.cells} means inside the paper's IQR "
           f"({', '.join(f'{k} {v}' for k, v in res.score.per_table().items())})")
     print(f"  claims: {n_pass}/{len(res.claims)} pass "
           f"({', '.join(c.id + (' pass' if c.passed else ' FAIL') for c in res.claims)})")
+    if res.seeds is not None:
+        print(f"  {res.seeds.headline()}")
     print(f"  report: {out / 'report.md'}")
     return 0
 
@@ -96,7 +109,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="output directory (default: ./reproduction)")
     p.add_argument("--quick", action="store_true",
                    help="few runs, small figures: a smoke test in seconds, not the reproduction")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--seed", type=int, default=None, help="random seed (default 0)")
+    p.add_argument("--seeds", default=None, metavar="LIST",
+                   help="score the reproduction at several seeds, e.g. 0-9 or 0,3,7: the "
+                        "report and tables/seed_scores.csv give the score's min/median/max "
+                        "beside the spread the 50-run sampling alone explains; figures and "
+                        "tables are the first seed's")
     p.add_argument("--config", default=DEFAULT_CONFIG, metavar="NAME",
                    help=f"experiment configuration: {', '.join(CONFIGS)} "
                         f"(default {DEFAULT_CONFIG})")

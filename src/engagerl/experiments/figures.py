@@ -39,8 +39,25 @@ def _save(fig, path: Path, dpi: int) -> Path:
 
 
 def _band(ax, x, mean, std, color, label, alpha=0.2, lw=1.2):
+    """Mean line and mean +- std band (for quantities not bounded near their values)."""
     ax.plot(x, mean, color=color, lw=lw, label=label)
     ax.fill_between(x, mean - std, mean + std, color=color, alpha=alpha, lw=0)
+
+
+def quartile_band(runs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """25th and 75th percentiles over runs (axis 0), MATLAB's convention."""
+    q = np.percentile(np.asarray(runs, dtype=np.float64), [25.0, 75.0], axis=0,
+                      method=PERCENTILE_METHOD)
+    return q[0], q[1]
+
+
+def _qband(ax, x, runs: np.ndarray, color, label, alpha=0.2, lw=1.2):
+    """Mean line and the 25-75 % band over runs: for bounded quantities (engagement in
+    [0, 10], beta >= 0, sigma >= 0.1), where mean +- std would cross the bounds."""
+    runs = np.asarray(runs, dtype=np.float64)
+    lo, hi = quartile_band(runs)
+    ax.plot(x, runs.mean(axis=0), color=color, lw=lw, label=label)
+    ax.fill_between(x, lo, hi, color=color, alpha=alpha, lw=0)
 
 
 def figure1(res: TcdsResult, path: Path, dpi: int = 110) -> Path:
@@ -51,18 +68,18 @@ def figure1(res: TcdsResult, path: Path, dpi: int = 110) -> Path:
     t = np.arange(res.task.steps + 1)
     ax = axes[0]
     runs = next(iter(res.traces.values()))["engagement"].shape[0]
-    for m, st in res.stats.items():
-        _band(ax, t, st.mean["engagement"], st.std["engagement"], COLORS.get(m, None),
-              m, lw=1.0)
+    for m, tr in res.traces.items():
+        _qband(ax, t, tr["engagement"], COLORS.get(m, None), m, lw=1.0)
     ax.set_ylabel("engagement e")
     ax.set_ylim(0, 10.2)
-    ax.set_title(f"Fig. 1 - TCDS task, preset tcds-best, {runs} runs per model (mean ± std)")
+    ax.set_title(f"Fig. 1 - TCDS task, preset tcds-best, {runs} runs per model "
+                 "(mean, 25-75 % band)")
     ax.legend(loc="lower right", ncol=3, fontsize=9)
-    meta = res.stats.get("meta")
+    meta = res.traces.get("meta")
     if meta is not None:
-        _band(axes[1], t, meta.mean["beta"], meta.std["beta"], COLORS["meta"], "meta: β")
+        _qband(axes[1], t, meta["beta"], COLORS["meta"], "meta: β")
         axes[1].set_ylabel("β (meta)")
-        _band(axes[2], t, meta.mean["sigma"], meta.std["sigma"], COLORS["meta"], "meta: σ")
+        _qband(axes[2], t, meta["sigma"], COLORS["meta"], "meta: σ")
         axes[2].set_ylabel("σ (meta)")
     for a in axes:
         for b in range(1, res.task.blocks):
@@ -111,14 +128,14 @@ def figure3(step: StepResult, mu_base: float, path: Path, dpi: int = 110) -> Pat
     t = np.arange(st.mean["engagement"].shape[0])
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
     _shade_mu(a1, step.mu_star, mu_base)
-    _band(a1, t, st.mean["engagement"], st.std["engagement"], COLORS["e"], "engagement e")
+    _qband(a1, t, step.engagement, COLORS["e"], "engagement e (25-75 %)")
     a1.axhline(7.0, color="0.5", ls=":", lw=0.8, label="70 %")
     a1.axhline(9.0, color="0.5", ls="--", lw=0.8, label="90 %")
     a1.set_ylabel("engagement")
     a1.set_ylim(0, 10.2)
     a1.legend(loc="lower right", fontsize=9)
     a1.set_title(f"Fig. 3 - step changes of μ* every {int(np.argmax(step.mu_star != mu_base))} "
-                 f"trials, {runs} runs (mean ± std)")
+                 f"trials, {runs} runs (engagement: mean, 25-75 %; θ: mean ± std)")
     # The parameter executed at trial t is element t - 1 of the trace's parameter row.
     tp = t[1:]
     _band(a2, tp, st.mean["param"][:-1], st.std["param"][:-1], COLORS["param"],
@@ -146,7 +163,7 @@ def figure4(impulses: Mapping[int, ImpulseResult], durations: Sequence[int], ons
         sl = slice(lo, hi + 1)
         a1, a2 = axes[0, j], axes[1, j]
         _shade_mu(a1, r.mu_star, r.mu_star[0])
-        _band(a1, t[sl], st.mean["engagement"][sl], st.std["engagement"][sl], COLORS["e"], "e")
+        _qband(a1, t[sl], r.engagement[:, sl], COLORS["e"], "e")
         a1.axhline(9.0, color="0.5", ls="--", lw=0.8)
         a1.set_title(f"impulse of {d} trial{'s' if d > 1 else ''}")
         a1.set_ylim(0, 10.2)
@@ -162,18 +179,33 @@ def figure4(impulses: Mapping[int, ImpulseResult], durations: Sequence[int], ons
     axes[1, 0].legend(loc="upper right", fontsize=8)
     runs = next(iter(impulses.values())).engagement.shape[0]
     fig.suptitle(f"Fig. 4 - action-parameter perturbations (μ* 5 → 10), {runs} runs "
-                 "(mean ± std)")
+                 "(engagement: mean, 25-75 %; θ: mean ± std)")
     fig.tight_layout()
     return _save(fig, path, dpi)
 
 
 def _mad_panel(ax, x, values: Sequence[np.ndarray], label: str, color: str) -> None:
-    """Mean over runs, with the 25-75 % range over runs as the bar (the tables' quartiles)."""
+    """Mean over runs, with the 25-75 % range over runs as the bar (the tables' quartiles).
+
+    Where the mean lies outside its own quartile bar (a skewed cell: a few runs far out), the
+    marker is open, so the figure shows where mean and quartiles disagree.
+    """
+    x = np.asarray(x, dtype=np.float64)
     means = np.array([np.mean(v) for v in values])
     q = np.array([np.percentile(v, [25.0, 75.0], method=PERCENTILE_METHOD) for v in values])
-    yerr = np.vstack([np.maximum(means - q[:, 0], 0.0), np.maximum(q[:, 1] - means, 0.0)])
-    ax.errorbar(x, means, yerr=yerr, color=color, marker="o", ms=4, capsize=3, lw=1.2,
-                label=label)
+    ax.vlines(x, q[:, 0], q[:, 1], color=color, lw=1.2)
+    ax.hlines(np.r_[q[:, 0], q[:, 1]], np.r_[x, x] - 0.08 * _step_of(x),
+              np.r_[x, x] + 0.08 * _step_of(x), color=color, lw=1.0)
+    ax.plot(x, means, color=color, lw=1.2, label=label)
+    inside = (means >= q[:, 0]) & (means <= q[:, 1])
+    ax.plot(x[inside], means[inside], "o", color=color, ms=4)
+    if np.any(~inside):
+        ax.plot(x[~inside], means[~inside], "o", mfc="white", mec=color, ms=5,
+                label="mean outside its 25-75 % bar")
+
+
+def _step_of(x: np.ndarray) -> float:
+    return float(np.min(np.diff(x))) if x.size > 1 else 1.0
 
 
 def _paper_panel(ax, table: PaperTable) -> None:
@@ -222,8 +254,17 @@ def figure6(sweep: Mapping[float, ImpulseResult], path: Path, dpi: int = 110) ->
                COLORS["param"])
     a1.set_title("engagement MAD from its maximum (10)")
     a2.set_title("action parameter MAD from its optimum (5)")
+    # The paper's reading of Fig. 6 (its axis has no readable values): at sigma_n = 1 a
+    # 1-trial impulse is the D = 1 cell of Tables I-II, and performance is robust up to 2.
+    for a, table in ((a1, TABLE_I), (a2, TABLE_II)):
+        q25, q75 = table.cell(1, "q25"), table.cell(1, "q75")
+        a.errorbar([1.0], [table.cell(1, "mean")],
+                   yerr=[[table.cell(1, "mean") - q25], [q75 - table.cell(1, "mean")]],
+                   color=COLORS["paper"], marker="s", ms=5, capsize=4, lw=1.2, ls="none",
+                   label="paper: D = 1 cell at σ_n = 1 (mean, 25-75 %)")
+        a.axvspan(min(xs), 2.0, color=COLORS["paper"], alpha=0.07, lw=0,
+                  label="paper: robust up to σ_n = 2")
     for a in (a1, a2):
-        a.axvline(2.0, color="0.5", ls=":", lw=0.9, label="σ_n = 2")
         a.set_xlabel("head-pose measurement noise σ_n (degrees)")
         a.legend(fontsize=8, loc="upper left")
         a.set_ylim(bottom=0)

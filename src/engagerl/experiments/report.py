@@ -8,6 +8,7 @@ from pathlib import Path
 
 from engagerl.experiments.claims import ClaimCheck
 from engagerl.experiments.paper import TABLE_FILES, TABLES
+from engagerl.experiments.seeds import TABLE_LABELS, DistributionScore, SeedsSummary
 from engagerl.experiments.settings import HeadposeExperiment
 from engagerl.experiments.tables import TableRow, TableScore, in_iqr
 from engagerl.io import atomic_open
@@ -30,6 +31,8 @@ class ReportInputs:
     figures: Mapping[str, Path]
     seconds: float
     out: Path
+    dist: DistributionScore | None = None
+    seeds: SeedsSummary | None = None
 
 
 def _f(x: float, digits: int = 3) -> str:
@@ -101,12 +104,17 @@ def render(inp: ReportInputs) -> str:
             "head-pose claim that holds (the search and its constraints: "
             "`docs/reproduction.md`, Calibration).", "",
             f"How: {exp.provenance}", "",
-            f"In this reproduction (seed {inp.seed}, runs the calibration did not see): "
-            f"{score.hits}/{score.cells} means inside the paper's IQR "
-            f"(normalised distance {score.distance:.3f}).", "",
+            "The table cells and the claims are the calibration's targets: a reproduction "
+            "scores the fit on what it was fitted to, not out of sample. The calibration ran on "
+            "other seeds, so only the random streams here are new. "
+            f"In this reproduction (seed {inp.seed}): {score.hits}/{score.cells} means inside "
+            f"the paper's IQR (normalised distance {score.distance:.3f}); `--seeds` shows how "
+            "much of that is the seed.", "",
         ]
     else:
         lines += ["No setting of this configuration was fitted.", ""]
+    if inp.seeds is not None:
+        lines += inp.seeds.render(inp.runs)
     lines += ["## Tables I-IV beside the paper", "",
               "Measured: mean [95 % bootstrap CI of the mean], std, 25th percentile, median and "
               "75th percentile over runs. Paper: the seed paper's cell. `in IQR`: the measured "
@@ -131,16 +139,73 @@ def render(inp: ReportInputs) -> str:
                 f"{pt.cell(d, 'std'):g} | "
                 f"{pt.cell(d, 'q25'):g} | {pt.cell(d, 'q75'):g} | {flag} |")
         lines += ["", f"Inside the paper's IQR: {hits}/{len(rows)}.", ""]
+    if inp.dist is not None:
+        lines += _distribution_lines(inp.dist, score)
     lines += ["## Claims", "",
               "| id | claim | criterion | measured | result |", "|---|---|---|---|---|"]
     for c in inp.claims:
         lines.append(f"| {c.id} | {c.claim} | {c.criterion} | {c.measured} | "
                      f"{'PASS' if c.passed else 'FAIL'} |")
-    lines += ["", "## Figures", ""]
+    lines += ["", C3_NOTE, ""]
+    lines += ["## Figures", ""]
+    captions = figure_captions(inp)
     for label, path in inp.figures.items():
         rel = path.relative_to(inp.out) if path.is_relative_to(inp.out) else path
-        lines += [f"### {label}", "", f"![{label}]({rel.as_posix()})", ""]
+        lines += [f"### {label}", "", f"![{label}]({rel.as_posix()})", "",
+                  captions.get(label, ""), ""]
     return "\n".join(lines)
+
+
+C3_NOTE = (
+    "C3 and the published code. The authors' own code, run under GNU Octave with the stored "
+    "parameters of `kalman-ql` (20 runs), alternates between block types (block means 4.97, "
+    "1.35, 6.40, 3.03, 5.70) rather than declining, and about a fifth of its runs collapse to "
+    "zero engagement for good; this project's `kalman-ql` agrees with it block by block. So C3 "
+    "as the paper words it (\"progressively decreased\") is not a property of the published code "
+    "at those parameters: its FAIL here is a failure of the paper's sentence, not of the engine.")
+
+
+def _distribution_lines(dist: DistributionScore, score: TableScore) -> list[str]:
+    lines = ["### Distributions, not only means", "",
+             "Per table: means and medians inside the paper's IQR; the overlap of our "
+             "interquartile range with the paper's (length of the intersection over that of the "
+             "union, mean over the 10 cells); our std over the paper's (median over the cells, and "
+             "its range).", "",
+             "| table | means in IQR | medians in IQR | IQR overlap | std ratio ours / paper |",
+             "|---|---|---|---|---|"]
+    per = score.per_table()
+    for key, label in TABLE_LABELS.items():
+        sr = dist.std_ratio[key]
+        lines.append(f"| {label} | {per[key]}/10 | {dist.medians_in_iqr[key]}/10 | "
+                     f"{dist.mean_overlap(key):.2f} | {dist.std_ratio_median(key):.2f} "
+                     f"({min(sr):.2f}-{max(sr):.2f}) |")
+    return [*lines, ""]
+
+
+def figure_captions(inp: ReportInputs) -> dict[str, str]:
+    """One line per figure: what is plotted, and from how many runs."""
+    exp, n = inp.exp, inp.runs
+    nd = len(exp.durations)
+    return {
+        "Fig. 1": f"Engagement (top), beta and sigma of meta on the TCDS task, {inp.tcds_runs} "
+                  "runs per model (preset `tcds-best`): mean over runs, band 25-75 % of runs.",
+        "Fig. 2": "One run of the step protocol (mu* 5 -> 10 after 100 trials): the real "
+                  "(simulated) engagement and its estimate from head pose.",
+        "Fig. 3": f"Step changes of mu* every {exp.step_period} trials, {n} runs: engagement "
+                  "(mean, band 25-75 % of runs) and executed parameter (mean +- std).",
+        "Fig. 4": f"Impulses of {', '.join(map(str, exp.figure_durations))} trials after trial "
+                  f"{exp.onset}, {n} runs each: engagement (mean, band 25-75 %) and executed "
+                  "parameter (mean +- std).",
+        "Fig. 5": f"Engagement MAD and parameter MAD against impulse duration, {n} runs per "
+                  f"duration ({nd} durations): mean with the 25-75 % bar of runs, beside the "
+                  "paper's Tables I-II (mean, IQR band); open markers: means outside our own "
+                  "quartile bar (skewed cells).",
+        "Fig. 6": f"Engagement MAD and parameter MAD against the head-pose noise sigma_n, a "
+                  f"{exp.noise_duration}-trial impulse, {n} runs per level "
+                  f"({len(exp.noise_levels)} levels): mean with the 25-75 % bar, beside the "
+                  "paper's reading (its D = 1 cell of Tables I-II at sigma_n = 1, and robust "
+                  "up to sigma_n = 2); open markers: means outside our own quartile bar.",
+    }
 
 
 def write_report(inp: ReportInputs, path: Path) -> Path:

@@ -10,13 +10,22 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 from engagerl.experiments import claims as claims_mod
 from engagerl.experiments import figures
 from engagerl.experiments.report import ReportInputs, write_report
-from engagerl.experiments.seeds import check_claims, run_protocols
+from engagerl.experiments.seeds import (
+    SeedOutcome,
+    SeedsSummary,
+    cell_stats,
+    check_claims,
+    distribution_score,
+    run_protocols,
+    score_seeds,
+)
 from engagerl.experiments.settings import HeadposeExperiment
 from engagerl.experiments.tables import (
     TableScore,
@@ -25,12 +34,14 @@ from engagerl.experiments.tables import (
     table_means,
     write_tables,
 )
+from engagerl.io import write_csv_atomic
 
 TCDS_RUNS = 10  # seed paper, Fig. 1: 10 simulations per algorithm
 QUICK_RUNS = 10
 QUICK_TCDS_RUNS = 3
 QUICK_NOISE_LEVELS = (0.0, 1.0, 2.0, 3.0, 4.0, 5.0)
 
+SEED_SCORES_FILE = "seed_scores.csv"
 FIGURE_FILES = {
     "Fig. 1": "figures/fig1_tcds.png",
     "Fig. 2": "figures/fig2_estimate_vs_real.png",
@@ -49,6 +60,7 @@ class Reproduction:
     claims: list[claims_mod.ClaimCheck]
     files: list[Path]
     seconds: float
+    seeds: SeedsSummary | None = None
 
 
 class _Progress:
@@ -73,8 +85,13 @@ class _Progress:
 
 
 def reproduce(exp: HeadposeExperiment, out: Path, *, seed: int = 0, quick: bool = False,
-              progress: bool = True) -> Reproduction:
-    """Run every protocol of the paper under ``exp`` and write figures, tables and report."""
+              progress: bool = True, seeds: Sequence[int] | None = None) -> Reproduction:
+    """Run every protocol of the paper under ``exp`` and write figures, tables and report.
+
+    ``seeds``: also score the reproduction at each of these seeds (figures and tables are those
+    of ``seeds[0]``, which replaces ``seed``), report the distribution of the score beside the
+    spread that the sampling alone explains, and write ``tables/seed_scores.csv``.
+    """
     t0 = time.perf_counter()
     out = Path(out)
     runs = QUICK_RUNS if quick else exp.runs
@@ -83,7 +100,11 @@ def reproduce(exp: HeadposeExperiment, out: Path, *, seed: int = 0, quick: bool 
         exp = replace(exp, noise_levels=QUICK_NOISE_LEVELS)
     dpi = 60 if quick else 110
     n_resamples = 200 if quick else 2000
-    bar = _Progress(12, progress)
+    if seeds is not None:
+        seeds = list(seeds)
+        seed = seeds[0]
+    bar = _Progress(12 + (len(seeds) if seeds else 0), progress)
+    summary: SeedsSummary | None = None
     try:
         pr = run_protocols(exp, seed=seed, runs=runs, tcds_runs=tcds_runs)
         tcds, fig2, step, impulses, sweep = pr.tcds, pr.fig2, pr.step, pr.impulses, pr.sweep
@@ -107,11 +128,22 @@ def reproduce(exp: HeadposeExperiment, out: Path, *, seed: int = 0, quick: bool 
         figures.figure6(sweep, paths["Fig. 6"], dpi)
         bar.step("Fig. 6")
         checks = check_claims(exp, pr)
+        durations = sorted(impulses)
+        cells = cell_stats(impulses)
+        dist = distribution_score(cells, durations)
+        if seeds is not None:
+            first = SeedOutcome(seed, cells, score, dist, tuple(checks))
+            summary = score_seeds(exp, seeds, runs=runs, tcds_runs=tcds_runs,
+                                  first=(first, pr), progress=bar.step)
+            seed_csv = out / "tables" / SEED_SCORES_FILE
+            write_csv_atomic(seed_csv, summary.csv_columns())
+            files.append(seed_csv)
         seconds = time.perf_counter() - t0
         report = write_report(ReportInputs(exp, seed, quick, runs, tcds_runs, tables, score,
-                                           checks, paths, seconds, out), out / "report.md")
+                                           checks, paths, seconds, out, dist, summary),
+                              out / "report.md")
         bar.step("report")
     finally:
         bar.close()
     return Reproduction(out, exp, score, checks, [*files, *paths.values(), report],
-                        time.perf_counter() - t0)
+                        time.perf_counter() - t0, summary)

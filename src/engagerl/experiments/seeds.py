@@ -12,7 +12,7 @@ which gives the spread of the score that the sampling alone explains.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -143,8 +143,8 @@ class DistributionScore:
     def mean_overlap(self, key: str) -> float:
         return float(np.mean(self.overlap[key]))
 
-    def std_ratio_gmean(self, key: str) -> float:
-        return float(np.exp(np.mean(np.log(np.maximum(self.std_ratio[key], 1e-12)))))
+    def std_ratio_median(self, key: str) -> float:
+        return float(np.median(self.std_ratio[key]))
 
     @property
     def medians_total(self) -> int:
@@ -257,7 +257,138 @@ def quantiles(values: np.ndarray, qs: Sequence[float] = (5.0, 50.0, 95.0)) -> li
     return [float(x) for x in np.percentile(values, list(qs))]
 
 
-__all__ = ["CellStats", "DistributionScore", "ProtocolRuns", "SeedOutcome", "SpreadResult",
-           "cell_stats", "check_claims", "distribution_score", "evaluate_seed",
-           "expected_spread", "fmt_mmm", "iqr_overlap", "parse_seeds", "run_matrix",
-           "run_protocols"]
+
+
+# ---------------------------------------------------------------------------------------
+# Several seeds: the distribution of the score, beside what the sampling alone explains.
+TABLE_LABELS = {"engagement_mad": "I", "param_mad": "II", "max_deviation": "III",
+                "trials_to_90": "IV"}
+
+
+@dataclass(frozen=True)
+class SeedsSummary:
+    outcomes: tuple[SeedOutcome, ...]
+    spread: SpreadResult
+
+    @property
+    def seeds(self) -> list[int]:
+        return [o.seed for o in self.outcomes]
+
+    def hits(self) -> list[int]:
+        return [o.score.hits for o in self.outcomes]
+
+    def claims(self) -> list[int]:
+        return [o.claims_passed for o in self.outcomes]
+
+    def medians(self) -> list[int]:
+        return [o.dist.medians_total for o in self.outcomes]
+
+    def headline(self) -> str:
+        lo, q50, hi = quantiles(self.spread.hits)
+        return (f"over {len(self.outcomes)} seeds: means inside the paper's IQR "
+                f"(min / median / max) {fmt_mmm(self.hits())} of 40 "
+                f"({self.spread.runs}-run sampling alone: "
+                f"5-95 % {lo:g}-{hi:g}, median {q50:g}); claims {fmt_mmm(self.claims())} "
+                f"of {len(self.outcomes[0].claims)}; medians inside the IQR "
+                f"{fmt_mmm(self.medians())} of 40")
+
+    def csv_columns(self) -> dict[str, list[object]]:
+        cols: dict[str, list[object]] = {"seed": [], "hits": []}
+        for label in TABLE_LABELS.values():
+            cols[f"table_{label}"] = []
+        cols["medians_in_iqr"] = []
+        cols["claims_passed"] = []
+        for c in self.outcomes[0].claims:
+            cols[c.id] = []
+        for label in TABLE_LABELS.values():
+            cols[f"iqr_overlap_{label}"] = []
+            cols[f"std_ratio_{label}"] = []
+        for o in self.outcomes:
+            cols["seed"].append(o.seed)
+            cols["hits"].append(o.score.hits)
+            for key, label in TABLE_LABELS.items():
+                cols[f"table_{label}"].append(o.score.per_table()[key])
+                cols[f"iqr_overlap_{label}"].append(round(o.dist.mean_overlap(key), 4))
+                cols[f"std_ratio_{label}"].append(round(o.dist.std_ratio_median(key), 4))
+            cols["medians_in_iqr"].append(o.dist.medians_total)
+            cols["claims_passed"].append(o.claims_passed)
+            for c in o.claims:
+                cols[c.id].append(int(c.passed))
+        return cols
+
+    def render(self, runs: int) -> list[str]:
+        n = len(self.outcomes)
+        sp = self.spread
+        q = quantiles(sp.hits)
+        per_table_pooled = ", ".join(f"{TABLE_LABELS[k]} {v}" for k, v in
+                                     sp.pooled_per_table.items())
+        lines = [
+            "## Scores over seeds", "",
+            "The calibration chose its settings to put these 40 cell means inside the paper's "
+            "interquartile ranges and to make these claims hold: every seed is scored on the "
+            "calibration's own targets, and only its random streams are new. What the spread "
+            f"below measures is the sampling of {runs} runs per condition. Seeds "
+            f"{', '.join(map(str, self.seeds))} ({n} in all).", "",
+            f"Expected from the sampling alone: {sp.draws} reproductions of {sp.runs} runs each, "
+            f"resampled (whole runs, all 40 cells together) from the {sp.pooled_runs} runs "
+            f"pooled over these seeds, the configuration's large-sample distribution; its means "
+            f"put {sp.pooled_hits}/40 inside the IQR ({per_table_pooled}).", "",
+            "| score | min / median / max over seeds | sampling alone: 5 % / median / 95 % |",
+            "|---|---|---|",
+            f"| means inside the paper's IQR (of 40) | {fmt_mmm(self.hits())} | "
+            f"{q[0]:g} / {q[1]:g} / {q[2]:g} |",
+        ]
+        for key, label in TABLE_LABELS.items():
+            vals = [o.score.per_table()[key] for o in self.outcomes]
+            qk = quantiles(sp.per_table[key])
+            lines.append(f"| Table {label} (of 10) | {fmt_mmm(vals)} | "
+                         f"{qk[0]:g} / {qk[1]:g} / {qk[2]:g} |")
+        lines += [
+            f"| medians inside the paper's IQR (of 40) | {fmt_mmm(self.medians())} | |",
+            f"| claims that pass (of {len(self.outcomes[0].claims)}) | "
+            f"{fmt_mmm(self.claims())} | |", "",
+            "Each claim: " + ", ".join(
+                f"{c.id} {sum(o.claims[i].passed for o in self.outcomes)}/{n}"
+                for i, c in enumerate(self.outcomes[0].claims)) + " seeds.", "",
+            "Distributions, median over seeds (IQR overlap: length of the intersection of our "
+            "interquartile range with the paper's over that of their union, mean over the "
+            "cells; std ratio: median over the cells of our std / the paper's):", "",
+            "| table | IQR overlap | std ratio ours / paper |", "|---|---|---|",
+        ]
+        for key, label in TABLE_LABELS.items():
+            ov = float(np.median([o.dist.mean_overlap(key) for o in self.outcomes]))
+            sr = float(np.median([o.dist.std_ratio_median(key) for o in self.outcomes]))
+            lines.append(f"| {label} | {ov:.2f} | {sr:.2f} |")
+        lines += ["", "| seed | means in IQR | I | II | III | IV | medians in IQR | claims | "
+                      "failing |", "|---|---|---|---|---|---|---|---|---|"]
+        for o in self.outcomes:
+            per = o.score.per_table()
+            failing = ", ".join(c.id for c in o.claims if not c.passed) or "none"
+            lines.append(f"| {o.seed} | {o.score.hits} | "
+                         + " | ".join(str(per[k]) for k in TABLE_LABELS)
+                         + f" | {o.dist.medians_total} | {o.claims_passed} | {failing} |")
+        lines.append("")
+        return lines
+
+
+def score_seeds(exp: HeadposeExperiment, seeds: Sequence[int], *, runs: int, tcds_runs: int,
+                first: tuple[SeedOutcome, ProtocolRuns] | None = None,
+                progress: Callable[[str], None] | None = None, draws: int = 2000
+                ) -> SeedsSummary:
+    """Score every seed (``first``: the outcome of ``seeds[0]``, already computed)."""
+    outcomes: list[SeedOutcome] = []
+    matrices: list[np.ndarray] = []
+    durations: list[int] = []
+    for i, s in enumerate(seeds):
+        if i == 0 and first is not None:
+            out, pr = first
+        else:
+            out, pr = evaluate_seed(exp, s, runs=runs, tcds_runs=tcds_runs)
+        outcomes.append(out)
+        matrices.append(run_matrix(pr.impulses))
+        durations = sorted(pr.impulses)
+        if progress is not None:
+            progress(f"seed {s}")
+    spread = expected_spread(np.vstack(matrices), durations, runs=runs, draws=draws,
+                             seed=int(seeds[0]))
+    return SeedsSummary(tuple(outcomes), spread)
