@@ -18,7 +18,7 @@ import numpy as np
 from engagerl.engine import SIGMA2Q_INIT
 from engagerl.errors import UsageError
 from engagerl.io import atomic_path
-from engagerl.models import PARAM_NAMES, stored_results
+from engagerl.models import PARAM_NAMES, get_model, stored_results
 from engagerl.task import TaskConfig
 
 METRICS = ("engagement", "reward")
@@ -346,8 +346,12 @@ def export_top(table: Any, manifest: dict[str, Any], path: str | Path, *, runs: 
         lines.append("[task]")
         lines.extend(f"{k} = {_toml_value(v)}" for k, v in overrides.items())
         lines.append("")
+    # The fixed parameters the model uses (the others change nothing, and a sweep file
+    # refuses them).
+    uses = set(get_model(str(sweep["model"])).uses)
     lines.append("[params]")
-    lines.extend(f"{k} = {float(sweep['params'][k])!r}" for k in PARAM_NAMES if k not in names)
+    lines.extend(f"{k} = {float(sweep['params'][k])!r}" for k in PARAM_NAMES
+                 if k not in names and k in uses and k in sweep["params"])
     if names:
         lines.append("")
         lines.append("[list]")
