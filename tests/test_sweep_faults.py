@@ -147,7 +147,7 @@ def test_an_edited_manifest_is_refused_then_restored_on_resume(tmp_path, small_d
     path.write_text(json.dumps(m))
     notes: list[str] = []
     report = run_sweep(spec_of(SMALL), out, chunk_size=5, progress=False, note=notes.append)
-    assert report.new_chunks == 0 and "had been edited" in notes[0]
+    assert report.new_chunks == 0 and "was missing or had been edited" in notes[0]
     assert main(["analyze", str(out), "--no-plot"]) == 0
     assert "24/24 settings done" in capsys.readouterr().out
 
@@ -159,6 +159,11 @@ def test_a_manifest_without_its_sweep_table(tmp_path, small_dir, capsys):
     (out / "manifest.json").write_text(json.dumps(m))
     assert main(["analyze", str(out)]) == 2
     assert "has no 'sweep' table" in _one_line_error(capsys)
+    notes: list[str] = []
+    run_sweep(spec_of(SMALL), out, chunk_size=5, progress=False, note=notes.append)
+    assert "'sweep' table was missing" in notes[0]  # restored from the sweep file
+    assert main(["analyze", str(out), "--no-plot"]) == 0
+    capsys.readouterr()
     (out / "manifest.json").write_bytes(b"\x00\xff binary")
     assert main(["analyze", str(out)]) == 2
     assert "cannot read" in _one_line_error(capsys)

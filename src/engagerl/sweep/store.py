@@ -241,10 +241,13 @@ class SweepStore:
         identity, sweep = data.get("identity"), data.get("sweep")
         if not isinstance(identity, str) or not _HEX64.match(identity):
             raise UsageError(f"{path} has no valid 'identity' (a 64-digit hash); it is damaged")
+        if not check_identity:
+            return data
         if not isinstance(sweep, dict):
             raise UsageError(f"{path} has no 'sweep' table (the resolved sweep); it is damaged: "
-                             "run the sweep again into a new directory")
-        if check_identity and identity_of(sweep) != identity:
+                             "resume the sweep with its sweep file (engagerl sweep FILE --out "
+                             "DIR) to restore it")
+        if identity_of(sweep) != identity:
             raise UsageError(f"{path} was changed after it was written: its 'sweep' table no "
                              "longer hashes to its identity; resume the sweep with its sweep "
                              "file (engagerl sweep FILE --out DIR) to restore it")
@@ -265,17 +268,18 @@ class SweepStore:
                    **session}
         if self.manifest_path.exists():
             manifest = self.read_manifest(check_identity=False)
+            sweep = manifest.get("sweep")
             if manifest.get("identity") != plan.identity:
-                sweep = manifest["sweep"]
+                name = sweep.get("name", "?") if isinstance(sweep, dict) else "?"
                 raise UsageError(
                     f"{str(self.dir)!r} holds the results of a different sweep "
-                    f"({sweep.get('name', '?')!r}, identity "
+                    f"({name!r}, identity "
                     f"{str(manifest.get('identity'))[:12]}, not {plan.identity[:12]}); "
                     "use another --out directory or remove this one")
-            if identity_of(manifest["sweep"]) != plan.identity:
-                self.warnings.append(f"{self.manifest_path}: its 'sweep' table had been edited "
-                                     "(it no longer matched its identity); rewritten from the "
-                                     "sweep file")
+            if not isinstance(sweep, dict) or identity_of(sweep) != plan.identity:
+                self.warnings.append(f"{self.manifest_path}: its 'sweep' table was missing or "
+                                     "had been edited (it no longer matched its identity); "
+                                     "rewritten from the sweep file")
                 manifest["sweep"] = plan.spec.describe()
             first = {"engagerl": manifest.get("versions", {}).get("engagerl"),
                      "git": manifest.get("git_revision")}
