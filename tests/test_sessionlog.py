@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import math
 import os
 import random
@@ -17,7 +18,14 @@ import pytest
 from engagerl.agent import OnlineAgent
 from engagerl.cli import main
 from engagerl.errors import UsageError
-from engagerl.sessionlog import COLUMNS, SessionLog, agent_record, iter_list, read_session_log
+from engagerl.sessionlog import (
+    COLUMNS,
+    SessionLog,
+    agent_record,
+    catch_up,
+    iter_list,
+    read_session_log,
+)
 
 
 def _reward(d, t):
@@ -162,11 +170,20 @@ WRITER = textwrap.dedent("""
     from engagerl.agent import OnlineAgent
     from engagerl.sessionlog import SessionLog, agent_record
 
+    from pathlib import Path
+    from engagerl.sessionlog import catch_up, read_session_log
+
     log = SessionLog(sys.argv[1])
-    agent = OnlineAgent("meta", preset="tcds-best", seed=3)
-    agent.act()
+    if Path(sys.argv[2]).exists():  # a restart: the checkpoint, then the log's later steps
+        agent = OnlineAgent.load(sys.argv[2])
+    else:
+        agent = OnlineAgent("meta", preset="tcds-best", seed=3)
+    rows = read_session_log(sys.argv[1])
+    if rows:
+        catch_up(agent, rows)
     start = log.rows
     if start == 0:
+        agent.act()
         log.append(agent_record(agent, None, None))
         start = 1
     print("ready", flush=True)
@@ -177,13 +194,15 @@ WRITER = textwrap.dedent("""
         rec = agent_record(agent, executed, r, yaws=[0.5 * step, 1.0, -2.0], target_yaw=3.0)
         rec["step"] = step
         log.append(rec)
+        if step % 7 == 0:  # a checkpoint now and then; the log holds the steps between
+            agent.save(sys.argv[2])
         print(step, flush=True)
 """)
 
 
 def _kill_at_random(script, path, rng):
-    proc = subprocess.Popen([sys.executable, str(script), str(path)], stdout=subprocess.PIPE,
-                            text=True)
+    proc = subprocess.Popen([sys.executable, str(script), str(path),
+                             str(path.with_suffix(".json"))], stdout=subprocess.PIPE, text=True)
     try:
         assert proc.stdout is not None
         assert proc.stdout.readline() == "ready\n"
@@ -223,6 +242,14 @@ def test_kill_9_at_a_random_moment_loses_no_acknowledged_step(tmp_path):
         last = steps[-1]
     with SessionLog(path) as log:
         assert log.rows == last + 1 and log.recovered_bytes == 0
+    # the last checkpoint plus the log is the agent that ran every logged step, bit for bit
+    restored = OnlineAgent.load(path.with_suffix(".json"))
+    catch_up(restored, read_session_log(path))
+    reference = OnlineAgent("meta", preset="tcds-best", seed=3)
+    reference.act()
+    for step in range(1, last + 1):
+        reference.learn(0.01 * (step % 17))
+    assert restored.step == last and _state_text(restored) == _state_text(reference)
 
 
 FULL_DISK = textwrap.dedent("""
@@ -255,3 +282,40 @@ def test_a_failed_write_leaves_the_log_as_it_was(tmp_path):
     assert res.stdout.split() == ["refused", "1", "True"]
     assert path.read_bytes().endswith(b"\n")
     assert len(read_session_log(path)) == 1
+
+
+def _state_text(agent):
+    return json.dumps(agent.state(), allow_nan=False)
+
+
+@pytest.mark.parametrize("kw", [{}, {"n_features": 3}], ids=["tcds-state", "3-features"])
+def test_a_checkpoint_plus_the_log_gives_back_the_agent_exactly(tmp_path, kw):
+    def feats(t):
+        return None if not kw else [1.0, (t % 3) / 2.0, (t % 2) * 1.0]
+
+    agent = OnlineAgent("meta", preset="tcds-best", seed=5, **kw)
+    agent.act(feats(0))
+    path = tmp_path / "s.csv"
+    with SessionLog(path) as log:
+        log.append(agent_record(agent, None, None))
+        for t in range(1, 51):
+            executed = agent.decision
+            r = _reward(executed, t)
+            agent.learn(r, feats(t))
+            log.append(agent_record(agent, executed, r))
+            if t == 13:
+                agent.save(tmp_path / "checkpoint.json")
+    rows = read_session_log(path)
+    assert (rows[4]["features"] != "") == bool(kw)  # [1, 0.5, 0]: not the default
+    restored = OnlineAgent.load(tmp_path / "checkpoint.json")
+    assert restored.step == 13
+    assert catch_up(restored, rows) == 37
+    assert _state_text(restored) == _state_text(agent)
+    fresh = OnlineAgent("meta", preset="tcds-best", seed=5, **kw)  # from nothing: whole log
+    assert catch_up(fresh, rows) == 50 and _state_text(fresh) == _state_text(agent)
+    # a log that is not this agent's, or behind it
+    rows[20]["action"] = str(1 + int(rows[20]["action"]) % 6)
+    with pytest.raises(UsageError, match="row 20"):
+        catch_up(OnlineAgent.load(tmp_path / "checkpoint.json"), rows)
+    with pytest.raises(UsageError, match="behind"):
+        catch_up(OnlineAgent.load(tmp_path / "checkpoint.json"), rows[:10])

@@ -193,6 +193,20 @@ class OnlineAgent:
         return float(self._sc[kernel.C_M2])
 
     @property
+    def features(self) -> tuple[float, ...] | None:
+        """The state features of the pending decision (dense), or None before :meth:`act`."""
+        if self._state is None:
+            return None
+        dense = np.zeros(self.n_features)
+        dense[self._state[0]] = self._state[1]
+        return tuple(dense.tolist())
+
+    @property
+    def default_features(self) -> tuple[float, ...]:
+        """The features :meth:`act` / :meth:`learn` use when given none."""
+        return tuple(float(x) for x in self._default_features)
+
+    @property
     def step(self) -> int:
         """Steps learned so far (calls of :meth:`learn` since the start or :meth:`reset`)."""
         return self.steps

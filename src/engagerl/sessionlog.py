@@ -65,6 +65,7 @@ COLUMNS: tuple[str, ...] = (
     "e_hat_high",
     "target_yaw",  # yaw (degrees) of the object pointed at during this step
     "yaws",        # this step's head-yaw samples (degrees), ';'-separated
+    "features",    # state features of the new decision, ';'-separated (empty: the default)
 )
 """Default columns of a session log, in file order."""
 REQUIRED: tuple[str, ...] = ("step", "prev_action", "prev_param", "reward")
@@ -283,7 +284,61 @@ def agent_record(agent: OnlineAgent, executed: Decision | None, reward: float | 
         "e_hat_high": hi,
         "target_yaw": target_yaw,
         "yaws": None if yaws is None else [float(y) for y in yaws],
+        "features": None if agent.features == agent.default_features else agent.features,
     }
+
+
+def catch_up(agent: OnlineAgent, rows: Sequence[Mapping[str, str]]) -> int:
+    """Bring an agent restored from an older checkpoint up to the end of its session log.
+
+    The agent is deterministic given its rewards (its random streams are counter-based), so
+    learning again from the rewards logged after ``agent.step`` gives the very agent that wrote
+    the log, bit for bit: a session may save its state only now and then, and rely on the log
+    (an append costs far less than a durable state file) for the steps between. Each row's
+    decisions are checked against the log (``prev_action``/``prev_param`` against the agent's
+    pending decision, then ``action``/``param`` against the one it takes); a mismatch, or a log
+    shorter than the checkpoint, raises :class:`UsageError`. ``rows``: from
+    :func:`read_session_log`. Returns the number of steps learned.
+    """
+    start = agent.step
+    if len(rows) < start + 1:
+        raise UsageError(f"the session log has {len(rows)} rows but the agent state is at step "
+                         f"{start}: the log is behind the state (or belongs to another session)")
+    if agent.decision is None:
+        agent.act(_row_features(rows[0], 0))
+    _check(rows[start], start, agent.decision, "action", "param")
+    for t in range(start + 1, len(rows)):
+        row = rows[t]
+        _check(row, t, agent.decision, "prev_action", "prev_param")
+        try:
+            r = float(row["reward"])
+        except (KeyError, TypeError, ValueError):
+            raise UsageError(f"session log row {t}: reward {row.get('reward')!r} is not a "
+                             "number") from None
+        agent.learn(r, _row_features(row, t))
+        _check(row, t, agent.decision, "action", "param")
+    return len(rows) - 1 - start
+
+
+def _row_features(row: Mapping[str, str], t: int) -> list[float] | None:
+    cell = row.get("features") or ""
+    try:
+        return list(iter_list(cell)) or None
+    except ValueError:
+        raise UsageError(f"session log row {t}: features {cell!r} are not numbers") from None
+
+
+def _check(row: Mapping[str, str], t: int, decision: Decision | None, a_col: str, p_col: str
+           ) -> None:
+    try:
+        logged = (int(row[a_col]), float(row[p_col]))
+    except (KeyError, TypeError, ValueError):
+        raise UsageError(f"session log row {t}: {a_col}/{p_col} missing or not numbers") from None
+    mine = None if decision is None else (decision.action, decision.param)
+    if mine != logged:
+        raise UsageError(f"session log row {t}: the log's {a_col}, {p_col} = {logged} but the "
+                         f"agent's decision is {mine}: the state and the log are not of one "
+                         "session")
 
 
 def read_session_log(path: str | os.PathLike[str]) -> list[dict[str, str]]:
