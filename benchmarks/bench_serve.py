@@ -118,6 +118,9 @@ class Tally:
     errors: dict[str, int] = field(default_factory=dict)
     late: int = 0
     acked: list[dict[int, dict]] = field(default_factory=list)
+    generation: int = 0
+    """incremented at each restart of the server"""
+    downtime: float = 0.0
 
     def error(self, what: str) -> None:
         self.errors[what] = self.errors.get(what, 0) + 1
@@ -126,6 +129,7 @@ class Tally:
 async def drive(i: int, sid: str, server: list[ServerProcess], tally: Tally, t_end: float,
                 rate: float, down: asyncio.Event) -> None:
     conn = Connection(server[0].host, server[0].port)
+    generation = tally.generation
     rng = np.random.default_rng([7, i])
     step = 0
     period = 1.0 / rate
@@ -148,11 +152,12 @@ async def drive(i: int, sid: str, server: list[ServerProcess], tally: Tally, t_e
             status, out = await conn.call("POST", f"/sessions/{sid}/learn", body)
         except (OSError, ConnectionError, asyncio.IncompleteReadError, ValueError):
             conn.close()
-            if down.is_set() or server[0].proc.poll() is not None:
+            if down.is_set() or generation != tally.generation:
                 # the server was killed on purpose: resume from the step it reports
                 while down.is_set():
                     await asyncio.sleep(0.05)
                 conn = Connection(server[0].host, server[0].port)
+                generation = tally.generation
                 _, st = await conn.call("GET", f"/sessions/{sid}")
                 step = st["step"]
                 continue
@@ -193,8 +198,11 @@ async def run_load(server: list[ServerProcess], ids: list[str], rate: float, sec
         if kill_at is not None and not killed and elapsed >= kill_at:
             killed = True
             down.set()
+            t_kill = time.perf_counter()
             server[0].kill()
             server[0] = await asyncio.to_thread(ServerProcess, state_dir)
+            tally.downtime = time.perf_counter() - t_kill
+            tally.generation += 1
             down.clear()
     if bar is not None:
         bar.close()
@@ -309,7 +317,8 @@ def main() -> int:
         ("disk alone: append + fdatasync", f"p50 {disk[0]:.2f} ms, p99 {disk[1]:.2f} ms"),
         ("errors", f"{errors}" + (f" ({tally.errors})" if errors else "")),
         ("late starts", f"{tally.late}"),
-        ("server killed (SIGKILL)", "no" if args.kill_at is None else f"at {args.kill_at:g} s"),
+        ("server killed (SIGKILL)", "no" if args.kill_at is None else
+         f"at {args.kill_at:g} s, listening again {tally.downtime:.1f} s later"),
         ("acknowledged steps", f"{acked}"),
         ("lost after restart", f"{lost}"),
         ("mismatched decisions", f"{mismatched}"),
