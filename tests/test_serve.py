@@ -351,6 +351,29 @@ def test_partial_last_line_is_dropped(state_dir):
         close_client(store, client)
 
 
+def test_trials_older_than_memory_come_from_the_log(state_dir, monkeypatch):
+    import engagerl.serve.sessions as sessions
+
+    monkeypatch.setattr(sessions, "HISTORY", 10)
+    store, client = open_client(state_dir)
+    try:
+        sid = create(client, model="meta", seed=4)["id"]
+        rs = rewards(30)
+        for r in rs:
+            learn(client, sid, reward=r)
+        assert len(store.get(sid).history) == 10
+        every = client.get(f"/sessions/{sid}/trials").json()["trials"]
+        assert [t["step"] for t in every] == list(range(31))
+        assert [t["reward"] for t in every[1:]] == rs
+        recent = client.get(f"/sessions/{sid}/trials?since=25").json()["trials"]
+        assert recent == every[26:]
+        page = client.get(f"/sessions/{sid}/trials?since=3&limit=5").json()["trials"]
+        assert page == every[4:9]
+        assert client.get(f"/sessions/{sid}/trials?limit=0").status_code == 422
+    finally:
+        close_client(store, client)
+
+
 def test_websocket_feed(api):
     with api.websocket_connect("/ws") as ws:
         assert ws.receive_json() == {"type": "sessions", "sessions": []}

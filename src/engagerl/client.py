@@ -111,10 +111,11 @@ class Session:
         """The session's state summary (step, decision, beta, sigma, e_hat, q_values, ...)."""
         return dict(self.client.request("GET", f"/sessions/{self.id}"))
 
-    def trials(self, since: int = 0) -> list[dict[str, Any]]:
-        """The logged trials after step ``since`` (the server keeps the last 5000)."""
-        return list(self.client.request("GET", f"/sessions/{self.id}/trials?since={since}")
-                    ["trials"])
+    def trials(self, since: int = -1, limit: int = 5000) -> list[dict[str, Any]]:
+        """The logged trials after step ``since`` (default: all, from row 0, the first
+        decision), at most ``limit`` (5000) of them: page on with the last one's step."""
+        path = f"/sessions/{self.id}/trials?since={since}&limit={limit}"
+        return list(self.client.request("GET", path)["trials"])
 
     def checkpoint(self) -> int:
         """Ask the server to write the agent snapshot now; returns its step."""

@@ -9,7 +9,8 @@
 ``POST /sessions/{id}/act``                the pending decision (changes nothing)
 ``POST /sessions/{id}/learn``              ``{"reward"}`` or ``{"yaws", "target_yaw"}``
                                            [+ ``"step"``] -> ``{"decision", "step", ...}``
-``GET /sessions/{id}/trials?since=N``      the learned trials after step N (last 5000)
+``GET /sessions/{id}/trials?since=N``      the logged trials after step N (5000 at most;
+                                           ``&limit=K`` for fewer)
 ``GET /sessions/{id}/agent-state``         the full agent state (OnlineAgent.from_state)
 ``POST /sessions/{id}/checkpoint``         write the agent snapshot now
 ``DELETE /sessions/{id}``                  delete the session and its files
@@ -327,10 +328,17 @@ def create_app(store: SessionStore, *, token: str | None = None, max_body: int =
         s = session_of(request)
         try:
             since = int(request.query_params.get("since", "-1"))
+            limit = int(request.query_params.get("limit", "5000"))
         except ValueError:
-            raise BadRequest(422, "since must be a whole number of steps") from None
-        with s.lock:
-            return JSONResponse({"id": s.id, "trials": s.trials(since)})
+            raise BadRequest(422, "since and limit must be whole numbers") from None
+        if not 1 <= limit <= 5000:
+            raise BadRequest(422, f"limit={limit} must lie in 1..5000")
+
+        def work() -> dict[str, Any]:
+            with s.lock:
+                return {"id": s.id, "trials": s.trials(since, limit)}
+
+        return JSONResponse(await run_in_threadpool(work))
 
     async def agent_state(request: Request) -> Response:
         s = session_of(request)

@@ -52,8 +52,8 @@ SESSION_FORMAT = "engagerl-serve-session"
 SESSION_VERSION = 1
 ID_RE = re.compile(r"^[A-Za-z0-9_-]{22}$")
 """A session id: 16 random bytes from :mod:`secrets`, URL-safe base64 (22 characters)."""
-HISTORY = 5000
-"""trials kept in memory per session for the dashboard and ``GET .../trials``"""
+HISTORY = 2000
+"""trials kept in memory per session for the dashboard (older ones are read from the log)"""
 
 
 class SessionNotFound(LookupError):
@@ -212,7 +212,7 @@ def _model_names() -> list[str]:
     return list(MODELS)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Trial:
     """One row of a session's log (row 0: the first decision), as the dashboard plots it."""
 
@@ -378,9 +378,15 @@ class Session:
         out["meta"] = self.agent.meta
         return out
 
-    def trials(self, since: int = -1) -> list[dict[str, Any]]:
-        """The rows kept in memory after step ``since`` (default: all, row 0 included)."""
-        return [t.to_json() for t in self.history if t.step > since]
+    def trials(self, since: int = -1, limit: int = 5000) -> list[dict[str, Any]]:
+        """Up to ``limit`` logged rows after step ``since`` (default: from row 0), from memory
+        when it holds them, else from the log file."""
+        if self.history and since + 1 >= self.history[0].step:
+            rows = [t for t in self.history if t.step > since]
+        else:
+            rows = [t for t in (Trial.of(r) for r in read_session_log(self.log_path))
+                    if t.step > since]
+        return [t.to_json() for t in rows[:limit]]
 
 
 def _none_if_nan(x: float) -> float | None:
