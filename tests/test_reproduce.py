@@ -255,3 +255,60 @@ def test_reproduce_seeds_reports_the_distribution(tmp_path, capsys):
     assert "not both" in capsys.readouterr().err
     assert main(["reproduce", "--quick", "--seeds", "4-2", "--out", str(tmp_path / "y"),
                  "--no-progress"]) == 2
+
+
+def test_recovery_readings_by_hand():
+    from engagerl.experiments.protocols import recovery_reading
+    from engagerl.metrics import PerturbationWindow
+
+    # onset 2, a 1-trial impulse (trial 3), window 5 (trials 3..7)
+    win = PerturbationWindow(onset=2, duration=1, window=5)
+    e = np.array([[5.0, 8.0, 8.0, 6.0, 7.0, 7.5, 8.5, 9.5]])
+    e_hat = np.array([[5.0, 9.0, 9.5, 8.0, 9.1, 8.0, 8.0, 8.0]])
+    # pre-level: 90 % of e after trial 2 (8.0) is 7.2; after trial 3: 6.0, 7.0, 7.5: 2 trials
+    t, c = recovery_reading("pre-level", e, e_hat, win)
+    assert (t[0], c[0]) == (2.0, False)
+    # estimate: e_hat after trial 3 is 8.0, then 9.1: 1 trial
+    t, c = recovery_reading("estimate", e, e_hat, win)
+    assert (t[0], c[0]) == (1.0, False)
+    with pytest.raises(ValueError):
+        recovery_reading("nine", e, e_hat, win)
+    with pytest.raises(Exception, match="recovery"):
+        get_config("calibrated").with_changes(recovery="ten")
+
+
+def test_readings_are_named_settings_of_the_search():
+    from engagerl.experiments import calibration as cal
+    from engagerl.experiments.readings import READINGS, get_reading
+
+    names = [r.name for r in READINGS]
+    assert len(set(names)) == len(names)
+    eta = get_reading("eta-free").space()
+    assert {"person.eta1", "person.eta2"} <= {d.name for d in eta}
+    assert len(eta) == len(cal.SEARCH_SPACE) + 2
+    wide = get_reading("protocol-wide").space()
+    assert len(wide) == len(cal.SEARCH_SPACE)
+    assert 1000 in cal.find_dimension(wide, "protocol.onset").choices
+    base = get_config("calibrated")
+    assert get_reading("six-actions").base(base).task([5.0]).n_actions == 6
+    assert get_reading("t90-estimate").base(base).recovery == "estimate"
+    assert get_reading("instant-estimate").base(base).task([5.0]).hp_map == "instant"
+    with pytest.raises(Exception, match="unknown reading"):
+        get_reading("nope")
+
+
+def test_readings_command_writes_its_table(tmp_path, capsys):
+    out = tmp_path / "readings"
+    assert main(["readings", "--only", "as-calibrated,t90-estimate", "--samples", "1",
+                 "--agents", "1", "--generations", "0", "--elite", "1", "--validate", "1",
+                 "--runs", "5", "--refine-runs", "5", "--validate-runs", "5", "--seeds", "0",
+                 "--out", str(out), "--no-progress"]) == 0
+    md = (out / "readings.md").read_text()
+    assert "`t90-estimate`" in md and "engagerl readings" in md
+    with (out / "readings.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["reading"] for r in rows] == ["as-calibrated", "t90-estimate"]
+    assert (out / "tradeoff_table3_table4.png").read_bytes()[:4] == b"\x89PNG"
+    assert main(["calibrate", "--quick", "--reading", "nope", "--out", str(tmp_path / "c"),
+                 "--no-progress"]) == 2
+    assert "unknown reading" in capsys.readouterr().err

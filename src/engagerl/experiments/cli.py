@@ -66,6 +66,12 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
     base = get_config(args.base)
     check_output_dir(args.out)
+    space = cal.SEARCH_SPACE
+    if args.reading is not None:
+        from engagerl.experiments.readings import get_reading
+
+        reading = get_reading(args.reading)
+        base, space = reading.base(base), reading.space()
     if args.quick:
         args.samples, args.agents, args.generations, args.children = 2, 2, 1, 2
         args.elite, args.runs, args.refine_runs = 2, 5, 5
@@ -78,7 +84,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
         bar = tqdm(total=total, desc="calibrate", unit="candidate", file=sys.stderr)
     try:
-        result = cal.calibrate(base, samples=args.samples, agents_per_sample=args.agents,
+        result = cal.calibrate(base, space=space, samples=args.samples,
+                               agents_per_sample=args.agents,
                                runs=args.runs, generations=args.generations,
                                children=args.children, elite=args.elite,
                                refine_runs=args.refine_runs, validate=args.validate,
@@ -100,8 +107,51 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_readings(args: argparse.Namespace) -> int:
+    from engagerl.experiments.configs import get_config
+    from engagerl.experiments.readings import (
+        READINGS,
+        Budget,
+        get_reading,
+        run_readings,
+        write_readings,
+    )
+    from engagerl.experiments.seeds import parse_seeds
+
+    out = check_output_dir(args.out)
+    readings = (list(READINGS) if args.only is None
+                else [get_reading(n.strip()) for n in args.only.split(",") if n.strip()])
+    if not readings:
+        raise UsageError("--only names no reading")
+    held_out = parse_seeds(args.seeds)
+    budget = Budget(args.samples, args.agents, args.runs, args.generations, args.children,
+                    args.elite, args.refine_runs, args.validate, args.validate_runs)
+    command = "engagerl readings " + " ".join(
+        [budget.flags(), f"--seed {args.seed}", f"--seeds {args.seeds}"]
+        + ([f"--only {args.only}"] if args.only else []))
+    bar = None
+    if not args.no_progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=budget.evaluations() * len(readings), desc="readings",
+                   unit="candidate", file=sys.stderr)
+    try:
+        results = run_readings(get_config("calibrated"), readings, budget, seed=args.seed,
+                               held_out=held_out,
+                               progress=bar.update if bar is not None else None,
+                               log=(bar.write if bar is not None else print))
+    finally:
+        if bar is not None:
+            bar.close()
+    paths = write_readings(results, budget, Path(out), seed=args.seed, command=command)
+    print(f"{len(results)} readings calibrated ({budget.evaluations()} candidates each) and "
+          f"scored on seeds {args.seeds}: {paths['md']}, {paths['csv']}, {paths['figure']}")
+    return 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     from engagerl.experiments.configs import CONFIGS, DEFAULT_CONFIG
+    from engagerl.experiments.readings import READING_NAMES, Budget
 
     p = sub.add_parser("reproduce", help="run every experiment of the seed paper: figures 1-6, "
                                          "tables I-IV and report.md")
@@ -149,6 +199,37 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="runs per candidate in the validation (default 400)")
     p.add_argument("--seed", type=int, default=1000,
                    help="search seed (default 1000; refinement seed + 1, validation seed + 2)")
+    p.add_argument("--reading", default=None, metavar="NAME",
+                   help=f"a reading of Section III.B to search under: {', '.join(READING_NAMES)}"
+                        " (docs/reproduction.md, Readings)")
     p.add_argument("--quick", action="store_true", help="a tiny search (smoke test)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.set_defaults(handler=cmd_calibrate)
+
+    p = sub.add_parser("readings", help="calibrate each reading of Section III.B with one "
+                                        "budget and score its best on held-out seeds")
+    p.add_argument("--out", default="readings", metavar="DIR",
+                   help="output directory for readings.csv, readings.md and the trade-off "
+                        "figure (default: ./readings)")
+    p.add_argument("--only", default=None, metavar="LIST",
+                   help=f"comma-separated readings (default all: {', '.join(READING_NAMES)})")
+    d = Budget()
+    for flag, name, kind, help_ in (
+            ("--samples", "samples", _count, "random person/protocol draws per reading"),
+            ("--agents", "agents", _positive, "agent draws per sample"),
+            ("--runs", "runs", _positive, "runs per candidate in the random search"),
+            ("--generations", "generations", _count, "refinement generations"),
+            ("--children", "children", _positive, "candidates per generation"),
+            ("--elite", "elite", _positive, "lineages of the refinement"),
+            ("--refine-runs", "refine_runs", _positive, "runs per refined candidate"),
+            ("--validate", "validate", _count, "candidates validated at the end"),
+            ("--validate-runs", "validate_runs", _positive, "runs per validated candidate")):
+        p.add_argument(flag, dest=name, type=kind, default=getattr(d, name),
+                       help=f"{help_} (default {getattr(d, name)})")
+    p.add_argument("--seed", type=int, default=9000,
+                   help="search seed of every reading (default 9000)")
+    p.add_argument("--seeds", default="0-9", metavar="LIST",
+                   help="held-out seeds the best of each reading is scored on, 50 runs each "
+                        "(default 0-9)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.set_defaults(handler=cmd_readings)

@@ -21,7 +21,13 @@ import numpy as np
 
 from engagerl.engine import SimResult, simulate
 from engagerl.experiments.settings import HeadposeExperiment
-from engagerl.metrics import PerturbationWindow, perturbation_metrics
+from engagerl.metrics import (
+    E_MAX,
+    RECOVERY_FRACTION,
+    PerturbationWindow,
+    perturbation_metrics,
+    trials_to_recover,
+)
 from engagerl.models import preset_params
 from engagerl.task import TaskConfig
 
@@ -114,6 +120,23 @@ def simulate_headpose(exp: HeadposeExperiment, mu_star: np.ndarray, *, runs: int
                     agent=exp.agent_options())
 
 
+def recovery_reading(reading: str, engagement: np.ndarray, e_hat: np.ndarray,
+                     win: PerturbationWindow) -> tuple[np.ndarray, np.ndarray]:
+    """Table IV under another reading of "recover to 90 % of its maximal value" (trials after
+    the perturbation's last trial, censored runs): 'pre-level' (the real e back at 90 % of the
+    run's own e after trial ``onset``, the last unperturbed one) or 'estimate' (the robot's
+    estimate e_hat back at 0.9 e_max)."""
+    if reading == "estimate":
+        return trials_to_recover(e_hat[..., win.end: win.last + 1], RECOVERY_FRACTION * E_MAX)
+    if reading == "pre-level":
+        # e >= 0.9 e_pre, read as e / e_pre >= 0.9 (e_pre > 0: engagement starts above 0 and
+        # the dynamics only approach 0)
+        pre = np.maximum(engagement[..., win.onset: win.onset + 1], 1e-300)
+        return trials_to_recover(engagement[..., win.end: win.last + 1] / pre,
+                                 RECOVERY_FRACTION)
+    raise ValueError(f"unknown recovery reading {reading!r}")
+
+
 def run_impulses(exp: HeadposeExperiment, durations: Sequence[int], *, runs: int, seed: int,
                  sigma_n: float | None = None, params: Mapping[str, object] | None = None,
                  run_ids: np.ndarray | None = None, protocol: str = "impulse"
@@ -132,6 +155,9 @@ def run_impulses(exp: HeadposeExperiment, durations: Sequence[int], *, runs: int
         assert res.trace is not None
         win = PerturbationWindow(exp.onset, d, exp.window)
         met = perturbation_metrics(res.trace["engagement"], res.trace["param"], win, exp.mu_base)
+        if exp.recovery != "nine":
+            met["trials_to_90"], met["censored"] = recovery_reading(
+                exp.recovery, res.trace["engagement"], res.trace["e_hat"], win)
         noise = float(exp.task(mu[:1], sigma_n=sigma_n).sigma_n)
         out[d] = ImpulseResult(d, noise, mu, met, {k: res.trace[k] for k in TRACE_KEYS})
     return out

@@ -32,6 +32,9 @@ PERSON_SETTINGS: tuple[str, ...] = tuple(
 
 
 META_SIGMA_RULES: tuple[str, ...] = ("level", "eq8")
+RECOVERY_READINGS: tuple[str, ...] = ("nine", "pre-level", "estimate")
+"""Readings of Table IV's "90 % of its maximal value": e >= 9 (0.9 e_max); e >= 90 % of the
+run's own engagement before the perturbation; the estimate e_hat >= 9."""
 
 
 def _frozen(m: Mapping[str, Any]) -> Mapping[str, Any]:
@@ -85,6 +88,9 @@ class HeadposeExperiment:
     noise_levels: tuple[float, ...] = DEFAULT_NOISE_LEVELS
     noise_duration: int = 1
     """impulse duration of the noise sweep (seed paper: a single trial)"""
+    recovery: str = "nine"
+    """Table IV's recovery level: 'nine' (real e >= 9, 90 % of e_max), 'pre-level' (real e >=
+    90 % of the run's e after trial ``onset``), 'estimate' (the estimate e_hat >= 9)"""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "agent", _frozen(self.agent))
@@ -110,6 +116,9 @@ class HeadposeExperiment:
             raise UsageError("onset and window must be >= 1 trial")
         if self.runs < 1:
             raise UsageError("runs must be >= 1")
+        if self.recovery not in RECOVERY_READINGS:
+            raise UsageError(f"recovery={self.recovery!r}; valid: "
+                             f"{', '.join(RECOVERY_READINGS)}")
         if not self.durations or min(self.durations) < 1 or max(self.durations) > self.window:
             raise UsageError(f"durations must lie in 1..window ({self.window})")
         if self.step_period < 1 or self.step_count < 2:
