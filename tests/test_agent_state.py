@@ -14,6 +14,8 @@ import textwrap
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from engagerl.agent import STATE_FORMAT, STATE_VERSION, OnlineAgent
 from engagerl.errors import UsageError
@@ -217,3 +219,18 @@ def test_other_version_format_model_and_shape_are_refused(tmp_path):
     assert "stream position" in _refused(path)
     with pytest.raises(UsageError, match="does not exist"):
         OnlineAgent.load(tmp_path / "absent.json")
+
+
+@settings(max_examples=25, deadline=None)
+@given(model=st.sampled_from(sorted(MODELS)), seed=st.integers(0, 2**63 - 1),
+       k=st.integers(0, 30), rewards=st.lists(st.floats(-5, 5), min_size=31, max_size=31))
+def test_any_agent_round_trips_through_json_and_continues_identically(model, seed, k, rewards):
+    a = OnlineAgent(model, seed=seed)
+    a.act()
+    for r in rewards[:k]:
+        a.learn(r)
+    b = OnlineAgent.from_state(json.loads(json.dumps(a.state(), allow_nan=False)))
+    assert b.decision == a.decision and b.step == a.step == k
+    for r in rewards[k:]:
+        assert b.learn(r) == a.learn(r)
+    assert _state_text(b) == _state_text(a)

@@ -14,6 +14,8 @@ import textwrap
 import time
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from engagerl.agent import OnlineAgent
 from engagerl.cli import main
@@ -319,3 +321,20 @@ def test_a_checkpoint_plus_the_log_gives_back_the_agent_exactly(tmp_path, kw):
         catch_up(OnlineAgent.load(tmp_path / "checkpoint.json"), rows)
     with pytest.raises(UsageError, match="behind"):
         catch_up(OnlineAgent.load(tmp_path / "checkpoint.json"), rows[:10])
+
+
+@settings(max_examples=50, deadline=None)
+@given(x=st.floats(allow_nan=False, allow_infinity=False),
+       ys=st.lists(st.floats(allow_nan=False), max_size=5),
+       text=st.text(alphabet=st.characters(blacklist_characters="\r\n",
+                                           blacklist_categories=("Cs",)), max_size=10))
+def test_every_float_and_text_reads_back_exactly(tmp_path_factory, x, ys, text):
+    path = tmp_path_factory.mktemp("log") / "s.csv"
+    with SessionLog(path) as log:
+        log.append({"step": 1, "prev_action": 3, "prev_param": x, "reward": x, "e_hat": text,
+                    "yaws": ys})
+    row = read_session_log(path)[0]
+    assert float(row["reward"]) == x and math.copysign(1.0, float(row["reward"])) == \
+        math.copysign(1.0, x)  # -0.0 stays -0.0
+    assert row["e_hat"] == text
+    assert list(iter_list(row["yaws"])) == ys
