@@ -406,7 +406,7 @@ def create_app(store: SessionStore, *, token: str | None = None, max_body: int =
                         continue
                     with s.lock:
                         sub.session = sid
-                        history = s.trials()
+                        history = [t.to_json() for t in s.history]  # the latest
                         summary = s.summary()
                     await ws.send_json({"type": "history", "id": sid, "session": summary,
                                         "trials": history})
