@@ -46,14 +46,21 @@ STATE_FORMAT = "engagerl-agent-state"
 """The ``format`` name of a state file (and of :meth:`OnlineAgent.state`)."""
 STATE_VERSION = 1
 """The state layout this code writes and reads; any other version is refused."""
-# Names of the learned scalars, in the order of the kernel's array (the C_* constants), so a
-# scalar added to the kernel is saved without listing it here.
-SCALAR_NAMES: tuple[str, ...] = tuple(
-    name[2:].lower() for name, _ in sorted(
-        ((n, v) for n, v in vars(kernel).items()
-         if n.startswith("C_") and isinstance(v, int) and 0 <= v < kernel.N_SCALARS),
-        key=lambda item: item[1]))
-assert len(SCALAR_NAMES) == kernel.N_SCALARS
+# Names of the learned scalars, in the order of the kernel's array (its C_* constants), so a
+# scalar added to the kernel is saved without listing it here (an index without a constant,
+# should there be one, is named sc<i>; of two constants for one index, the first by name).
+
+
+def _scalar_names() -> tuple[str, ...]:
+    by_index: dict[int, list[str]] = {}
+    for name, value in vars(kernel).items():
+        if name.startswith("C_") and isinstance(value, int) and 0 <= value < kernel.N_SCALARS:
+            by_index.setdefault(value, []).append(name[2:].lower())
+    return tuple(sorted(by_index[i])[0] if i in by_index else f"sc{i}"
+                 for i in range(kernel.N_SCALARS))
+
+
+SCALAR_NAMES: tuple[str, ...] = _scalar_names()
 _GOLDEN_INV = pow(int(GOLDEN), -1, 2**64)  # the stream counter from a stream word
 
 
