@@ -39,7 +39,7 @@ from engagerl.engine import (
 from engagerl.errors import UsageError
 from engagerl.io import atomic_open, fsync_dir  # noqa: F401  (fsync_dir: for callers)
 from engagerl.models import check_params, get_model, param_matrix, preset_params, to_float
-from engagerl.rng import GOLDEN, new_state
+from engagerl.rng import GOLDEN, check_seed, new_state
 from engagerl.task import TaskConfig
 
 STATE_FORMAT = "engagerl-agent-state"
@@ -87,6 +87,7 @@ class OnlineAgent:
             if k not in full:
                 raise UsageError(f"unknown parameter {k!r}; valid: {', '.join(full)}")
             full[k] = to_float(k, v)
+        check_params({k: full[k] for k in params or {}}, self.model)  # names the model uses
         check_params(full)
         self.params = full
         self.task = TaskConfig(n_actions=n_actions, schedule=((1, 0.0),), sampling=sampling,
@@ -97,7 +98,7 @@ class OnlineAgent:
             raise UsageError("n_features must be >= 1")
         self._default_features = (TCDS_FEATURES if n_features is None
                                   else (1.0,) * self.n_features)
-        self.seed = seed
+        self.seed = check_seed(seed)
         self.sigma2q_init = float(sigma2q_init)
         self.cacla = bool(cacla)
         self.sigma_trend = bool(sigma_trend)
@@ -118,7 +119,8 @@ class OnlineAgent:
         """Forget everything learned; the next call must be :meth:`act`."""
         self._W, self._vec, self._sc = kernel.new_state(self.n_features, self.task.n_actions,
                                                         self.task.grid().size,
-                                                        self.sigma2q_init)
+                                                        self.sigma2q_init,
+                                                        kernel.window_slots(self._p, self._opts))
         streams = new_state(self.seed, 0)
         self._hrng = streams
         self._key = streams[0]
