@@ -342,3 +342,15 @@ def test_scene_env_renders_the_overview(physics):
 
     with pytest.raises(UsageError, match="render_mode"):
         SceneEnv(render_mode="human")
+
+
+@pytest.mark.slow
+def test_ideal_head_tables_match_the_abstract_channel():
+    # Tables I-IV (durations 1, 5, 10) in the scene with the ideal head, against the batched
+    # abstract channel: the confidence intervals of the means overlap (about 40 s).
+    from engagerl.scene.tables import compare_tables
+
+    cells = compare_tables(get_config("calibrated"), runs=12, seed=1,
+                           settings=SceneSettings(ideal_head=True), durations=[1, 5, 10])
+    assert len(cells) == 12
+    assert sum(c.overlap for c in cells) >= 11, [(c.table, c.duration, c.z) for c in cells]

@@ -74,7 +74,7 @@
       <!-- the left arm hangs still -->
       <geom name="r_arm_left" class="robotbody" type="capsule" fromto="0.01 0.105 0.42 0.02 0.108 0.23"
             size="0.018"/>
-      <body name="r_head" pos="0 0 0.495">
+      <body name="r_head" pos="0 0 0.52">
         <geom name="r_head" class="robotbody" type="sphere" size="0.06"/>
         <geom name="r_eye_l" type="sphere" pos="0.052 0.022 0.012" size="0.012" rgba="0.1 0.5 0.95 1"/>
         <geom name="r_eye_r" type="sphere" pos="0.052 -0.022 0.012" size="0.012" rgba="0.1 0.5 0.95 1"/>
@@ -140,8 +140,9 @@
   </worldbody>
 
   <actuator>
-    <!-- Position servos (PD: kp, and kv as damping). Gains give the arm and the head a natural
-         frequency of about 15-30 rad/s for their inertia. -->
+    <!-- Position servos (PD: kp, and kv as damping). For their inertia the head's yaw servo has
+         a natural frequency of 30 rad/s and a damping ratio of 0.89 (pitch: 28 rad/s, 0.83);
+         the arm's, 37-51 rad/s, overdamped (they track a minimum-jerk reference). -->
     <position name="shoulder_yaw" joint="shoulder_yaw" kp="6" kv="0.25" ctrlrange="-1.2 1.2"/>
     <position name="shoulder_pitch" joint="shoulder_pitch" kp="8" kv="0.3" ctrlrange="-0.6 1.75"/>
     <position name="elbow" joint="elbow" kp="4" kv="0.12" ctrlrange="-1.5 0.05"/>

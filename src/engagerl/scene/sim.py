@@ -13,7 +13,7 @@ and a seated person. A trial lasts ``trial_duration`` simulated seconds:
   ``1.875 A / T_move`` (A the joint-space amplitude) grows linearly with ``1 / T_move``. Only the
   arm collides (with the robot's body and the table), so any contact is a self-collision.
 * **Head.** The person's neck (yaw and pitch hinges, a 4.5 kg head) is driven by position servos
-  (natural frequency about 29 rad/s, damping ratio 0.87) toward a sequence of ``n`` gaze targets,
+  (natural frequency 30 rad/s, damping ratio 0.89) toward a sequence of ``n`` gaze targets,
   one per window of ``trial_duration / n`` seconds. Each gaze shift follows a minimum-jerk
   reference whose duration ``max(head_min_shift, 1.875 |shift| / head_peak_speed)`` caps its peak
   angular speed at ``head_peak_speed`` (300 deg/s by default, a human head's peak speed in large
