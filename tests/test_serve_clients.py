@@ -138,3 +138,26 @@ def test_naoqi_snippet_runs(server, version):
                          timeout=60)
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout) == headpose_reference(9, trials)
+
+
+def test_public_address_with_token_file(tmp_path):
+    """Bound to every address with --token-file: the token opens it, nothing else does."""
+    from engagerl.client import Client, ServerError
+    from test_serve_faults import Server
+
+    token = "k7Qe0Zp1-bench-token-0123456789"
+    f = tmp_path / "token"
+    f.write_text(token + "\n")
+    f.chmod(0o600)
+    srv = Server(tmp_path / "state", "--host", "0.0.0.0", "--token-file", str(f))
+    try:
+        url = srv.url.replace("0.0.0.0", "127.0.0.1")
+        s = Client(url, token=token).create(model="meta", seed=1)
+        assert s.learn(0.2)["action"] >= 1
+        for wrong in (None, token[:-1]):
+            with pytest.raises(ServerError) as e:
+                Client(url, token=wrong).sessions()
+            assert e.value.status == 401 and "bearer token" in e.value.message
+        assert Client(url, token=token).sessions()[0]["step"] == 1
+    finally:
+        srv.stop()
