@@ -315,6 +315,35 @@ def test_learn_is_answered_after_its_log_line_is_synced(api, monkeypatch):
         synced.clear()
 
 
+def test_restart_keeps_the_engagement_estimate(state_dir):
+    """A head-pose session restarted mid-way: e-hat, rewards and decisions as if uninterrupted."""
+    rng = np.random.default_rng(12)
+    trials = [rng.normal(1.0, 2.5, 5).tolist() for _ in range(16)]
+    est = EngagementEstimator.from_task(TaskConfig())
+    ref = OnlineAgent("meta", preset="tcds-best", seed=3)
+    ref.act()
+    expected = []
+    for y in trials:
+        e_prev = est.e_hat
+        e = est.update(y, 2.0)
+        expected.append((e, ref.learn(float(task_reward(e, e_prev, 0.7, 0.0, 10.0)))))
+    got = []
+    for part in (trials[:7], trials[7:]):
+        store, client = open_client(state_dir, snapshot_every=5)
+        try:
+            if not got:
+                sid = create(client, model="meta", preset="tcds-best", seed=3)["id"]
+            for y in part:
+                out = learn(client, sid, yaws=y, target_yaw=2.0)
+                got.append((out["e_hat"], out["decision"]))
+        finally:
+            client.__exit__(None, None, None)
+            store._lock.release()  # a crash: no shutdown snapshot
+            for s in store:
+                s.close()
+    assert got == [(e, {"action": d.action, "param": d.param}) for e, d in expected]
+
+
 def test_edited_log_is_refused(state_dir):
     from engagerl.errors import UsageError
 
