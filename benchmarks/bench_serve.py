@@ -283,6 +283,7 @@ def main() -> int:
         state_dir = Path(tmp) / "state"
     else:
         state_dir = Path(args.state_dir)
+    load_before = os.getloadavg()[0]
     disk = fsync_baseline(state_dir.parent)
     server = [ServerProcess(state_dir)]
     try:
@@ -292,6 +293,7 @@ def main() -> int:
         wall = asyncio.run(run_load(server, ids, args.rate, args.seconds, args.kill_at,
                                     state_dir, not args.no_progress, tally))
         cpu = server[0].cpu_seconds() - (cpu0 if args.kill_at is None else 0.0)
+        load_after = os.getloadavg()[0]
         server[0].stop()
         server[0] = ServerProcess(state_dir)
         acked, lost, mismatched = asyncio.run(verify(server[0], ids, tally))
@@ -314,6 +316,8 @@ def main() -> int:
         ("latency p99", f"{q[2]:.2f} ms"),
         ("latency p99.9", f"{q[3]:.2f} ms"),
         ("latency max", f"{lat.max():.2f} ms" if lat.size else "-"),
+        ("machine load (1-min average)", f"{load_before:.1f} before, {load_after:.1f} at the end"
+         f" ({os.cpu_count()} cores, shared)"),
         ("disk alone: append + fdatasync", f"p50 {disk[0]:.2f} ms, p99 {disk[1]:.2f} ms"),
         ("errors", f"{errors}" + (f" ({tally.errors})" if errors else "")),
         ("late starts", f"{tally.late}"),
