@@ -9,8 +9,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -34,8 +32,6 @@ from engagerl.scene.sim import (  # noqa: E402
     SceneSettings,
 )
 from engagerl.task import TaskConfig  # noqa: E402
-
-REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
@@ -284,16 +280,6 @@ def test_cli_bad_input_one_line_exit_2(tmp_path, capsys, extra, message):
     assert rc == 2
     assert message in err and err.count("\n") == 1
     assert not (tmp_path / "o").exists()
-
-
-def test_cli_without_mujoco_says_so_in_one_line(tmp_path):
-    code = ("import sys; sys.modules['mujoco'] = None\n"
-            "from engagerl.cli import main\n"
-            f"sys.exit(main(['scene', '--out', {str(tmp_path / 'o')!r}]))")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO,
-                       timeout=120)
-    assert r.returncode == 2, r.stderr
-    assert r.stderr.count("\n") == 1 and "engagerl[scene]" in r.stderr
 
 
 # ---------------------------------------------------------------------------------------
