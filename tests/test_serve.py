@@ -344,6 +344,27 @@ def test_restart_keeps_the_engagement_estimate(state_dir):
     assert got == [(e, {"action": d.action, "param": d.param}) for e, d in expected]
 
 
+def test_session_log_replays_to_its_own_trace(api, state_dir, tmp_path):
+    """engagerl replay --log of a served session's log recomputes the logged beta, sigma, m1."""
+    import csv
+
+    from engagerl.replay import replay_file
+
+    sid = create(api, model="meta", preset="tcds-best", seed=8)["id"]
+    for r in rewards(40):
+        learn(api, sid, reward=r)
+    log = state_dir / "sessions" / sid / "log.csv"
+    params = api.get(f"/sessions/{sid}").json()["params"]
+    replay_file("meta", params, log, tmp_path / "trace.csv")
+    with open(tmp_path / "trace.csv") as fh:
+        trace = list(csv.DictReader(fh))
+    with open(log) as fh:
+        logged = list(csv.DictReader(fh))
+    assert len(trace) == len(logged) == 41
+    for col in ("beta", "sigma", "meta"):
+        assert [float(t[col]) for t in trace] == [float(x[col]) for x in logged], col
+
+
 def test_edited_log_is_refused(state_dir):
     from engagerl.errors import UsageError
 
