@@ -185,10 +185,27 @@ class Hub:
 
     loop: asyncio.AbstractEventLoop | None = None
     subscribers: set[_Subscriber] = field(default_factory=set)
+    watched: dict[str, int] = field(default_factory=dict)
+    """session id -> subscribers (read by the worker threads: a trial no one watches is not
+    handed to the event loop at all)"""
+
+    def watch(self, sub: _Subscriber, sid: str | None) -> None:
+        """Move ``sub`` to session ``sid`` (None: none); called in the event loop."""
+        if sub.session is not None:
+            left = self.watched.get(sub.session, 0) - 1
+            if left > 0:
+                self.watched[sub.session] = left
+            else:
+                self.watched.pop(sub.session, None)
+        sub.session = sid
+        if sid is not None:
+            self.watched[sid] = self.watched.get(sid, 0) + 1
 
     def publish(self, event: dict[str, Any]) -> None:
         loop = self.loop
         if loop is None or loop.is_closed():
+            return
+        if event["type"] == "trial" and not self.watched.get(event["id"]):
             return
         with contextlib.suppress(RuntimeError):  # the loop is shutting down
             loop.call_soon_threadsafe(self._fan_out, event)
@@ -405,7 +422,7 @@ def create_app(store: SessionStore, *, token: str | None = None, max_body: int =
                         await ws.send_json({"type": "error", "error": str(exc)})
                         continue
                     with s.lock:
-                        sub.session = sid
+                        hub.watch(sub, sid)
                         history = [t.to_json() for t in s.history]  # the latest
                         summary = s.summary()
                     await ws.send_json({"type": "history", "id": sid, "session": summary,
@@ -414,6 +431,7 @@ def create_app(store: SessionStore, *, token: str | None = None, max_body: int =
             pass
         finally:
             hub.subscribers.discard(sub)
+            hub.watch(sub, None)
             task.cancel()
 
     async def on_error(request: Request, exc: Exception) -> Response:
