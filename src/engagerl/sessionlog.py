@@ -2,11 +2,15 @@
 
 >>> agent = OnlineAgent("meta", preset="tcds-best", seed=1)
 >>> with SessionLog("session.csv") as log:
-...     d = agent.act()
+...     agent.act()
 ...     log.append(agent_record(agent, None, None))          # row 0: the first decision
-...     executed = d
-...     d = agent.learn(reward)
-...     log.append(agent_record(agent, executed, reward))    # row t: step t
+...     for reward in (0.3, -0.1):                            # the rewards of steps 1, 2
+...         executed = agent.decision
+...         agent.learn(reward)
+...         log.append(agent_record(agent, executed, reward))  # row t: step t
+
+A session that saves its agent only now and then comes back exactly with
+``catch_up(OnlineAgent.load(checkpoint), read_session_log(path))``.
 
 Like a database commit, :meth:`SessionLog.append` returns only once its line is on disk
 (written in one ``write`` call, then ``fdatasync``): a crash at any moment afterwards loses
