@@ -101,6 +101,11 @@ def test_reproduce_quick(tmp_path, capsys):
     assert "Tables I-IV:" in text and "claims:" in text
     report = _check_outputs(out)
     assert "--quick" in report
+    assert "the calibration's targets" in report and "C3 and the published code" in report
+    # every figure has a one-line caption saying how many runs it shows
+    for label in ("Fig. 1", "Fig. 3", "Fig. 4", "Fig. 5", "Fig. 6"):
+        caption = report.split(f"### {label}\n", 1)[1].split("\n\n")[1]
+        assert "runs" in caption, label
     assert elapsed < 120  # a few seconds once the kernel is compiled
 
 
