@@ -136,10 +136,10 @@ class OnlineAgent:
         return sparse_features(f)
 
     def _run(self, n_steps: int, init: bool, s, sn) -> Decision:
-        _, _, key = kernel.agent_run(
+        _, _, key = kernel.run_agent(
             self._p, self._opts, self._tv, s[0], s[1], sn[0], sn[1], self._sched[0],
             self._sched[1], self._W, self._vec, self._sc, self._hrng, self._tv,
-            self._key, n_steps, init, True, False, self._rec_a, self._rec_th, self._rec_r,
+            self._key, n_steps, kernel.online_mode(init), self._rec_a, self._rec_th, self._rec_r,
             self._no_trace, 0, self._no_rp)
         self._key = np.uint64(key)  # a Python int would type as int64 on the next call
         self._state = sn

@@ -224,8 +224,8 @@ def replay_log(
     tv = task.vector()
     a_star, mu_star = task.schedule_arrays()
     hrng = np.zeros(2, dtype=np.uint64)
-    kernel.agent_run(pm, opts, tv, s_idx, s_val, s_idx, s_val, a_star, mu_star, W, vec, sc,
-                     hrng, tv.copy(), np.uint64(0), a.size - 1, True, False, False, a, th, r,
+    kernel.run_agent(pm, opts, tv, s_idx, s_val, s_idx, s_val, a_star, mu_star, W, vec, sc,
+                     hrng, tv.copy(), np.uint64(0), a.size - 1, kernel.REPLAY, a, th, r,
                      np.empty((kernel.N_TRACE, 0, 0)), 0, out)
     return {name: out[:, k] for k, name in enumerate(REPLAY_COLUMNS)}
 
