@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from engagerl import kernel
+from engagerl import kernel, lockstep
 from engagerl.errors import UsageError
 from engagerl.limits import check_memory
 from engagerl.models import (
@@ -37,6 +37,11 @@ REPLAY_COLUMNS: tuple[str, ...] = (
 SIGMA2Q_INIT = 1.0
 # Agent-steps per kernel call of `simulate` (about 0.5 s on one core).
 SLICE_STEPS = 5_000_000
+BACKENDS = ("auto", "lockstep", "scalar")
+"""Batched paths of :func:`simulate`: ``lockstep`` computes blocks of runs together
+(:mod:`engagerl.lockstep`, vectorised across runs; the softmax models without KTD-Q on
+the grid), ``scalar`` one run at a time (:func:`engagerl.kernel.run_agent`, every model);
+``auto`` takes lockstep where it applies."""
 
 
 @dataclass(frozen=True)
@@ -126,6 +131,7 @@ def simulate(
     trace: bool = False,
     agent: AgentOptions | None = None,
     progress: Callable[[int], None] | None = None,
+    backend: str = "auto",
 ) -> SimResult:
     """Run `runs` independent runs of `model` on `task`.
 
@@ -135,7 +141,9 @@ def simulate(
     With ``trace=True`` the result carries per-step arrays (runs x (steps + 1)).
     Parameter names and values are checked against their valid ranges (docs/model.md#models).
     ``progress``, if given, is called with the number of
-    runs each slice completes.
+    runs each slice completes. ``backend`` picks the batched path (:data:`BACKENDS`); the
+    two agree to the last bits of the exponentials (within 1e-12), and a run's result
+    does not depend on the batch, chunk or thread count on either.
     """
     m = get_model(model)
     task = task or TaskConfig()
@@ -162,6 +170,14 @@ def simulate(
     a_star, mu_star = task.schedule_arrays()
     s_idx, s_val = sparse_features(agent.features)
     opts = option_vector(m, task, agent)
+    if backend not in BACKENDS:
+        raise UsageError(f"backend={backend!r}; valid: {', '.join(BACKENDS)}")
+    fits = lockstep.supports(opts)
+    if backend == "lockstep" and not fits:
+        raise UsageError(f"the lockstep backend covers the softmax models without KTD-Q on "
+                         f"the grid with the engagement reward; use backend='scalar' (or "
+                         f"'auto') for {m.name} on this task")
+    batch = lockstep.simulate_lockstep if backend != "scalar" and fits else None
     out_e = np.empty(runs)
     out_r = np.empty(runs)
     tr = np.empty((kernel.N_TRACE, runs, T + 1) if trace else (kernel.N_TRACE, 0, 0))
@@ -174,9 +190,15 @@ def simulate(
     for lo in range(0, runs, width):
         hi = min(runs, lo + width)
         tr_slice = tr[:, lo:hi] if trace else tr
-        kernel.simulate_batch(pm[lo:hi], ids[lo:hi], np.uint64(seed), opts, tv, a_star,
-                              mu_star, s_idx, s_val, len(agent.features), task.n_actions,
-                              float(agent.sigma2q_init), out_e[lo:hi], out_r[lo:hi], tr_slice)
+        if batch is not None:
+            batch(pm[lo:hi], ids[lo:hi], np.uint64(seed), opts, tv, a_star, mu_star, s_idx,
+                  s_val, task.n_actions, float(agent.sigma2q_init), out_e[lo:hi],
+                  out_r[lo:hi], tr_slice, lockstep.LANES)
+        else:
+            kernel.simulate_batch(pm[lo:hi], ids[lo:hi], np.uint64(seed), opts, tv, a_star,
+                                  mu_star, s_idx, s_val, len(agent.features), task.n_actions,
+                                  float(agent.sigma2q_init), out_e[lo:hi], out_r[lo:hi],
+                                  tr_slice)
         if progress is not None:
             progress(hi - lo)
     seconds = time.perf_counter() - t0
