@@ -156,7 +156,7 @@ def vexp(x: float) -> float:
     k2 = k - k1
     # (mypy reads the intrinsic's typing signature, which takes the typing context first.)
     s1: float = _int_bits_as_float((k1 + 1023) << 52)  # type: ignore[call-arg]
-    s2: float = _int_bits_as_float((k2 + 1023) << 52)  # type: ignore[call-arg]
+    s2: float = _int_bits_as_float((k2 + 1023) << 52)
     return p * s1 * s2
 
 

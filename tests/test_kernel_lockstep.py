@@ -1,0 +1,150 @@
+"""The lockstep batched path (engagerl.lockstep) against the scalar kernel, and its exponential."""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+import pytest
+
+from engagerl import kernel, lockstep
+from engagerl.engine import AgentOptions, option_vector, simulate, sparse_features
+from engagerl.errors import UsageError
+from engagerl.models import get_model, param_matrix, preset_params
+from engagerl.task import TaskConfig
+
+COVERED = ("fixed", "sigma2q", "hybrid", "meta", "meta-2")
+SHORT = TaskConfig(blocks=3, block_length=120)
+
+
+def test_vexp_within_two_ulp_of_libm():
+    xs = np.concatenate([np.linspace(-745.0, 709.7, 20001), np.linspace(-1.0, 1.0, 2001),
+                         [0.0, -0.0, 1e-300, -1e-300, 709.78, -744.0, -708.4, -740.0]])
+    got = np.array([lockstep.vexp(x) for x in xs])
+    ref = np.exp(xs)
+    normal = ref > 2.3e-308
+    ulp = np.spacing(ref[normal])
+    assert np.max(np.abs(got[normal] - ref[normal]) / ulp) <= 2.0
+    # Subnormal results: within one subnormal step (5e-324) of libm's.
+    assert np.max(np.abs(got[~normal] - ref[~normal])) <= 1e-323
+
+
+def test_vexp_edges():
+    assert lockstep.vexp(710.0) == math.inf
+    assert lockstep.vexp(math.inf) == math.inf
+    assert lockstep.vexp(-math.inf) == 0.0
+    assert lockstep.vexp(-800.0) == 0.0
+    assert math.isnan(lockstep.vexp(math.nan))
+    assert lockstep.vexp(0.0) == 1.0
+
+
+@pytest.mark.parametrize("model", COVERED)
+@pytest.mark.parametrize("agent", [AgentOptions(), AgentOptions(cacla=True)])
+def test_lockstep_matches_scalar(model, agent):
+    # 37 runs: two full blocks of 16 and a padded one.
+    p = preset_params(model, "tcds-best")
+    a = simulate(model, p, runs=37, seed=4, task=SHORT, trace=True, backend="scalar",
+                 agent=agent)
+    b = simulate(model, p, runs=37, seed=4, task=SHORT, trace=True, backend="lockstep",
+                 agent=agent)
+    for name in ("engagement", "e_hat", "reward", "action", "param"):
+        np.testing.assert_array_equal(a.trace[name], b.trace[name], err_msg=name)
+    for name in ("beta", "sigma"):  # the exponentials differ from libm's in the last bits
+        np.testing.assert_allclose(a.trace[name], b.trace[name], rtol=0, atol=1e-12,
+                                   err_msg=name)
+    np.testing.assert_array_equal(a.mean_engagement, b.mean_engagement)
+    np.testing.assert_array_equal(a.mean_reward, b.mean_reward)
+
+
+def test_sigma_trend_matches_scalar():
+    ag = AgentOptions(sigma_trend=True)
+    a = simulate("meta", {}, runs=20, seed=8, task=SHORT, trace=True, backend="scalar", agent=ag)
+    b = simulate("meta", {}, runs=20, seed=8, task=SHORT, trace=True, backend="lockstep",
+                 agent=ag)
+    np.testing.assert_array_equal(a.trace["action"], b.trace["action"])
+    np.testing.assert_allclose(a.trace["sigma"], b.trace["sigma"], rtol=0, atol=1e-12)
+
+
+def _direct(model: str, runs: int, lanes: int, run_ids: np.ndarray | None = None):
+    m = get_model(model)
+    agent = AgentOptions()
+    opts = option_vector(m, SHORT, agent)
+    pm = param_matrix(preset_params(model, "tcds-best"), runs)
+    ids = np.arange(runs, dtype=np.uint64) if run_ids is None else run_ids
+    a_star, mu_star = SHORT.schedule_arrays()
+    s_idx, s_val = sparse_features(agent.features)
+    out_e = np.empty(runs)
+    out_r = np.empty(runs)
+    lockstep.simulate_lockstep(pm, ids, np.uint64(3), opts, SHORT.vector(), a_star, mu_star,
+                               s_idx, s_val, SHORT.n_actions, 1.0, out_e, out_r,
+                               np.empty((kernel.N_TRACE, 0, 0)), lanes)
+    return out_e, out_r
+
+
+def test_result_independent_of_block_size_and_threads():
+    ref = _direct("meta", 45, 16)
+    for lanes in (1, 3, 8, 45):
+        got = _direct("meta", 45, lanes)
+        np.testing.assert_array_equal(got[0], ref[0], err_msg=f"lanes={lanes}")
+        np.testing.assert_array_equal(got[1], ref[1])
+    before = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one = _direct("meta", 45, 16)
+    finally:
+        numba.set_num_threads(before)
+    np.testing.assert_array_equal(one[0], ref[0])
+    # A run alone (its id) gives its number in the batch.
+    alone = _direct("meta", 1, 16, run_ids=np.array([17], dtype=np.uint64))
+    assert alone[0][0] == ref[0][17]
+
+
+def test_auto_takes_lockstep_only_where_it_applies():
+    for name in COVERED:
+        assert lockstep.supports(option_vector(get_model(name), SHORT, AgentOptions()))
+    for name in ("kalman-ql", "kalman-uncertainty", "eps-greedy", "d-ucb", "sw-ucb", "d-ts"):
+        assert not lockstep.supports(option_vector(get_model(name), SHORT, AgentOptions()))
+    for task in (TaskConfig(sampling="continuous"), TaskConfig(reward_source="headpose")):
+        assert not lockstep.supports(option_vector(get_model("meta"), task, AgentOptions()))
+    # auto on an uncovered case is the scalar path, exactly.
+    cont = TaskConfig(blocks=2, block_length=50, sampling="continuous")
+    a = simulate("meta", {}, runs=5, seed=1, task=cont, backend="auto")
+    b = simulate("meta", {}, runs=5, seed=1, task=cont, backend="scalar")
+    np.testing.assert_array_equal(a.mean_engagement, b.mean_engagement)
+
+
+def test_backend_errors():
+    with pytest.raises(UsageError, match="backend"):
+        simulate("meta", {}, runs=2, task=SHORT, backend="gpu")
+    with pytest.raises(UsageError, match="lockstep backend covers"):
+        simulate("kalman-ql", {}, runs=2, task=SHORT, backend="lockstep")
+
+
+def test_mode_record_and_legacy_wrapper_agree():
+    # agent_run (positional flags) and run_agent (Mode) are the same step.
+    m = get_model("meta")
+    opts = option_vector(m, SHORT, AgentOptions())
+    p = param_matrix({}, 1)[0]
+    s_idx, s_val = sparse_features(AgentOptions().features)
+    a_star, mu_star = SHORT.schedule_arrays()
+    tv = SHORT.vector()
+    outs = []
+    for legacy in (False, True):
+        W, vec, sc = kernel.new_state(5, 6, 41, 1.0, 0)
+        sc[kernel.C_E] = sc[kernel.C_E_HAT] = tv[0]
+        hrng = np.zeros(2, dtype=np.uint64)
+        args = (p, opts, tv, s_idx, s_val, s_idx, s_val, a_star, mu_star, W, vec, sc, hrng,
+                tv.copy(), np.uint64(99), 200)
+        rest = (np.zeros(1, np.int64), np.zeros(1), np.zeros(2),
+                np.empty((kernel.N_TRACE, 0, 0)), 0, np.empty((0, kernel.N_REPLAY)))
+        if legacy:
+            r = kernel.agent_run(*args, True, True, True, *rest, True)
+        else:
+            r = kernel.run_agent(*args, kernel.BATCHED, *rest)
+        outs.append((r, W.copy(), sc.copy()))
+    assert outs[0][0] == outs[1][0]
+    np.testing.assert_array_equal(outs[0][1], outs[1][1])
+    np.testing.assert_array_equal(outs[0][2], outs[1][2])
+    assert kernel.online_mode(False) == kernel.Mode(False, True, False, False)
+    assert kernel.REPLAY.draw is False and kernel.BATCHED.same_state is True
