@@ -4,15 +4,23 @@
    agent's time per robot step; the baselines (docs/baselines.md) against their target of
    10^7 agent-steps/s on 2 threads;
 2. peak memory of a batch against the number of steps (each case in a fresh process):
-   without a trace it must not grow with T.
+   without a trace it must not grow with T;
+3. with --compare: the two batched paths (scalar and lockstep, docs in engagerl.lockstep)
+   of every model they share, and a JAX reference implementation of `meta`
+   (benchmarks/jax_meta.py: vmap over runs, lax.scan over steps, float32 and float64),
+   alternated in one process, with the load average beside each figure. Needs the
+   optional extra `bench` (pip install -e '.[bench]'); XLA_FLAGS defaults to
+   --xla_cpu_prefer_vector_width=512.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
+import time
 
 CHILD = """
 import json, resource, sys
@@ -39,12 +47,90 @@ def memory_table(R: int) -> str:
     return "\n".join(lines)
 
 
+def compare_table(models: list[str], sizes: list[int], repeats: int, jax_ok: bool) -> str:
+    """Best-of-`repeats` agent-steps/s per path, the paths alternated within each repeat."""
+    from engagerl import lockstep
+    from engagerl.engine import TCDS_FEATURES, AgentOptions, option_vector, simulate
+    from engagerl.models import get_model, preset_params
+    from engagerl.task import TaskConfig
+
+    task = TaskConfig()
+    head = (f"{'model':<12}{'R':>8}{'scalar':>11}{'lockstep':>11}{'JAX f32':>11}"
+            f"{'JAX f64':>11}   mean engagement (kernel / JAX f32 / f64)   load")
+    lines = [head, "-" * len(head)]
+    jaxes = {}
+    if jax_ok:
+        import jax
+
+        jax.config.update("jax_enable_x64", True)
+        sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+        from jax_meta import make_meta
+
+        for dt in ("float32", "float64"):
+            jaxes[dt] = make_meta(preset_params("meta", "tcds-best"), task, TCDS_FEATURES, dt)
+    for m in models:
+        p = preset_params(m, "tcds-best")
+        paths = ["scalar"]
+        if lockstep.supports(option_vector(get_model(m), task, AgentOptions())):
+            paths.append("lockstep")
+        for be in paths:
+            simulate(m, p, runs=20, task=task, backend=be)
+        for R in sizes:
+            best: dict[str, float] = {}
+            means: dict[str, float] = {}
+            if m == "meta":
+                for fn in jaxes.values():
+                    fn(jax.random.PRNGKey(0), R).block_until_ready()  # compile for this R
+            for rep in range(repeats):
+                for be in paths:
+                    res = simulate(m, p, runs=R, task=task, seed=1 + rep, backend=be)
+                    best[be] = max(best.get(be, 0.0), res.agent_steps_per_second)
+                    means["kernel"] = float(res.mean_engagement.mean())
+                if m == "meta":
+                    for dt, fn in jaxes.items():
+                        t0 = time.perf_counter()
+                        out = fn(jax.random.PRNGKey(1 + rep), R).block_until_ready()
+                        rate = R * task.steps / (time.perf_counter() - t0)
+                        best[dt] = max(best.get(dt, 0.0), rate)
+                        means[dt] = float(out.mean())
+
+            def cell(k: str, best: dict[str, float] = best) -> str:
+                return f"{best[k]:>11.3g}" if k in best else f"{'-':>11}"
+
+            eng = " / ".join(f"{means[k]:.3f}" for k in ("kernel", "float32", "float64")
+                             if k in means)
+            lines.append(f"{m:<12}{R:>8}{cell('scalar')}{cell('lockstep')}{cell('float32')}"
+                         f"{cell('float64')}   {eng:<41}{os.getloadavg()[0]:>5.1f}")
+            print(lines[-1], flush=True)
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--models", default=None)
     ap.add_argument("--sizes", default="1,1000,100000")
     ap.add_argument("--memory-runs", type=int, default=10_000)
+    ap.add_argument("--compare", action="store_true",
+                    help="only the scalar / lockstep / JAX table (agent-steps/s)")
+    ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
+    if args.compare:
+        os.environ.setdefault("XLA_FLAGS", "--xla_cpu_prefer_vector_width=512")
+        try:
+            import jax  # noqa: F401
+
+            jax_ok = True
+        except ImportError:
+            print("jax is not installed (pip install -e '.[bench]'): JAX columns left out")
+            jax_ok = False
+        from engagerl.models import MODELS
+
+        models = args.models.split(",") if args.models else list(MODELS)
+        sizes = [int(s) for s in args.sizes.split(",")]
+        print(f"threads: {os.environ.get('NUMBA_NUM_THREADS', 'all')}; "
+              f"XLA_FLAGS={os.environ['XLA_FLAGS']}; agent-steps/s, best of {args.repeats}")
+        compare_table(models, sizes, args.repeats, jax_ok)
+        return
     from engagerl.bench import format_table, run_bench
 
     rows = run_bench(models=args.models.split(",") if args.models else None,
