@@ -24,7 +24,7 @@ from engagerl.models import (
     preset_params,
     tuned_presets,
 )
-from engagerl.rng import GOLDEN, mix64, new_state, to_unit
+from engagerl.rng import GOLDEN, new_state
 from engagerl.task import TaskConfig
 
 A = 6
@@ -114,12 +114,17 @@ def test_d_ts_decisions_equal_a_python_reference():
     disc, s = 0.9, 0.2
     agent = OnlineAgent("d-ts", {"bandit_discount": disc, "ts_scale": s, "sigma": 3.0}, seed=9)
     acts, _, _ = _drive(agent, 200)
-    key = int(new_state(9, 0)[0])
+    key = int(new_state(9, 0)[0])  # the agent's stream
+    mask = 2**64 - 1
 
-    def uniform() -> float:
+    def uniform() -> float:  # SplitMix64 in plain Python (engagerl.rng)
         nonlocal key
-        key = (key + int(GOLDEN)) % 2**64
-        return float(to_unit(mix64(np.uint64(key))))
+        key = (key + int(GOLDEN)) & mask
+        z = key
+        z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & mask
+        z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & mask
+        z ^= z >> 31
+        return ((z >> 11) + 0.5) * 2.0**-53
 
     N, S = np.zeros(A), np.zeros(A)
     for t in range(200 + 1):
@@ -188,16 +193,34 @@ def _episode(env, agent, seed):
 
 
 @pytest.mark.parametrize("model", BASELINES)
-@pytest.mark.parametrize("sampling", ["grid", "continuous"])
-def test_online_agent_in_env_equals_batched_run(model, sampling):
-    task = TaskConfig(blocks=2, block_length=300, sampling=sampling)
+def test_online_agent_in_env_equals_batched_run(model):
+    # Grid sampling: the environment's float32 action holds every grid value exactly.
+    task = TaskConfig(blocks=2, block_length=300)
     env = gym.make("engagerl/TCDS-v0", task=task)
-    params = preset_params(model, "tuned")
-    agent = OnlineAgent(model, params, seed=5, sampling=sampling)
+    agent = OnlineAgent(model, preset="tuned", seed=5)
     es = _episode(env, agent, seed=0)
-    batch = simulate(model, params, runs=1, seed=5, task=task, trace=True)
+    batch = simulate(model, preset_params(model, "tuned"), runs=1, seed=5, task=task,
+                     trace=True)
     assert batch.trace is not None
     np.testing.assert_array_equal(es, batch.trace["engagement"][0])
+
+
+@pytest.mark.parametrize("model", BASELINES)
+@pytest.mark.parametrize("sampling", ["grid", "continuous"])
+def test_online_agent_decisions_equal_batched_run(model, sampling):
+    # Fed the batch's own rewards, the online agent takes the batch's decisions exactly.
+    task = TaskConfig(blocks=1, block_length=600, sampling=sampling)
+    batch = simulate(model, preset_params(model, "tuned"), runs=1, seed=8, task=task,
+                     trace=True)
+    assert batch.trace is not None
+    tr = {k: v[0] for k, v in batch.trace.items()}
+    agent = OnlineAgent(model, preset="tuned", seed=8, sampling=sampling)
+    d = agent.act()
+    for t in range(task.steps + 1):
+        if t > 0:
+            d = agent.learn(tr["reward"][t])
+        assert (d.action, d.param) == (tr["action"][t], tr["param"][t]), t
+        assert (agent.beta, agent.sigma) == (tr["beta"][t], tr["sigma"][t]), t
 
 
 @pytest.mark.parametrize("model", BASELINES)

@@ -51,18 +51,31 @@ def test_probability_of_improvement_by_hand():
     assert lo < 9.5 < hi
 
 
-def test_headpose_agents_keep_the_experiment_learners():
+def test_headpose_presets_hold_the_experiment_learners():
     exp = get_config("calibrated")
-    p = kernel_params("d-ucb", exp)
     learn = exp.params()
-    assert (p["gamma"], p["alpha_c"], p["alpha_a"]) == (learn["gamma"], learn["alpha_c"],
-                                                        learn["alpha_a"])
-    tuned = preset_params("d-ucb", "tuned")
-    assert (p["ucb_c"], p["bandit_discount"], p["sigma"]) == (
-        tuned["ucb_c"], tuned["bandit_discount"], tuned["sigma"])
-    assert p["tau1"] == DEFAULTS["tau1"]  # not one of its parameters
-    assert kernel_params("meta", exp) == learn
-    assert kernel_params("meta", None) == preset_params("meta", "tuned")
+    for agent, m in MODELS.items():
+        p = kernel_params(agent, "headpose-step")
+        for k in ("gamma", "alpha_c", "alpha_a", "alpha_q"):
+            if k in m.uses:
+                assert p[k] == learn[k], (agent, k)
+        assert kernel_params(agent, "tcds") == preset_params(agent, "tuned")
+    assert kernel_params("d-ucb", "headpose-noise")["tau1"] == DEFAULTS["tau1"]
+
+
+@pytest.mark.parametrize("model", ["meta", "d-ucb"])
+def test_headpose_tuning_task_is_the_step_protocol(model):
+    from engagerl.experiments.protocols import step_schedule
+    from engagerl.sweep import load_spec
+
+    exp = get_config("calibrated")
+    sweep = load_spec(f"{model}-headpose-tuned").task
+    task = exp.task(step_schedule(exp.step_period, exp.step_count, exp.mu_base,
+                                  exp.mu_perturbed))
+    np.testing.assert_array_equal(sweep.vector(), task.vector())
+    for a, b in zip(sweep.schedule_arrays(), task.schedule_arrays(), strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert sweep.cube_yaws == task.cube_yaws and sweep.n_actions == task.n_actions == 1
 
 
 def _run(capsys, *argv):
@@ -148,17 +161,19 @@ def test_deep_agent_without_the_extra(tmp_path, capsys):
     assert code == 2 and "pip install" in err
 
 
-def test_tuned_preset_file_records_the_search():
+@pytest.mark.parametrize("name", ["tuned", "tuned-headpose"])
+def test_tuned_preset_file_records_the_search(name):
     from importlib import resources
 
-    data = json.loads(resources.files("engagerl").joinpath("data/tuned.json").read_text())
+    data = json.loads(resources.files("engagerl").joinpath(f"data/{name}.json").read_text())
     assert data["format"] == 1 and set(data["models"]) == set(MODELS)
     budgets = {(e["search"]["samples"], e["search"]["runs"], e["stage2"]["top"],
                 e["stage2"]["runs"]) for e in data["models"].values()}
     assert budgets == {(10000, 2, 20, 100)}  # the same budget for every kernel agent
-    for name, e in data["models"].items():
+    for model, e in data["models"].items():
         assert e["command"].startswith("engagerl tune")
-        assert e["search"]["sweep"] == f"{name}-tuned"
+        assert e["search"]["sweep"] == (f"{model}-tuned" if name == "tuned"
+                                        else f"{model}-headpose-tuned")
         assert e["search"]["seed"] != 0 and e["stage2"]["seed"] != e["search"]["seed"]
         assert math.isfinite(e["stage2"]["engagement_mean"])
 

@@ -221,10 +221,11 @@ _PVEC_NAMES: dict[int, tuple[str | None, ...]] = {
 }
 _PVEC_NAMES[7] = _PVEC_NAMES[2]
 
-PRESETS = ("default", "tcds-best", "tuned")
-TUNED_FILE = "data/tuned.json"
-"""The `tuned` preset: every model's best setting of the fair random search of
-docs/baselines.md (the same budget for each), with the command that found it."""
+PRESETS = ("default", "tcds-best", "tuned", "tuned-headpose")
+TUNED_FILES = {"tuned": "data/tuned.json", "tuned-headpose": "data/tuned-headpose.json"}
+"""The `tuned` presets: every model's best setting of the fair random search of
+docs/baselines.md (the same budget for each) on the TCDS task (`tuned`) and on the head-pose
+step protocol (`tuned-headpose`), each with the command that found it."""
 
 
 def parse_results(text: str) -> dict[str, dict[str, float]]:
@@ -261,11 +262,11 @@ def preset_params(model: str, preset: str = "default") -> dict[str, float]:
     params = dict(DEFAULTS)
     if preset == "default":
         return params
-    if preset == "tuned":
-        table = tuned_presets()
+    if preset in TUNED_FILES:
+        table = tuned_presets(preset)
         if m.name not in table:
-            raise UsageError(f"model {m.name} has no 'tuned' preset (models with one: "
-                             f"{', '.join(table)}); see docs/baselines.md")
+            raise UsageError(f"model {m.name} has no {preset!r} preset (models with one: "
+                             f"{', '.join(table) or 'none'}); see docs/baselines.md")
         params.update(table[m.name])
         return params
     if preset != "tcds-best":
@@ -276,11 +277,14 @@ def preset_params(model: str, preset: str = "default") -> dict[str, float]:
     return params_from_row(m.name, stored_results()[m.name])
 
 
-def tuned_presets() -> dict[str, dict[str, float]]:
-    """The `tuned` preset of each model: {model: {parameter: value}} (engagerl/data)."""
+def tuned_presets(preset: str = "tuned") -> dict[str, dict[str, float]]:
+    """A `tuned` preset of each model: {model: {parameter: value}} (engagerl/data)."""
     import json
 
-    text = resources.files("engagerl").joinpath(TUNED_FILE).read_text()
+    path = resources.files("engagerl").joinpath(TUNED_FILES[preset])
+    if not path.is_file():
+        return {}
+    text = path.read_text()
     data = json.loads(text)
     return {name: {k: float(v) for k, v in entry["params"].items()}
             for name, entry in data["models"].items()}

@@ -30,7 +30,7 @@ def cmd_tune(args: argparse.Namespace) -> int:
         raise UsageError(f"--workers={args.workers} must be >= 1")
     command = "engagerl tune " + " ".join(shlex.quote(a) for a in sys.argv[2:])
     tune(models, args.out, args.preset_file, command=command.strip(), top=args.top,
-         runs=args.runs, seed=args.seed, workers=args.workers,
+         runs=args.runs, seed=args.seed, workers=args.workers, task=args.task,
          progress=False if args.no_progress else None)
     print(f"tuned presets written to {args.preset_file}")
     return 0
@@ -103,11 +103,16 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
                     "sweeps in --out are resumed, not rerun.")
     p.add_argument("--models", default=None, metavar="M1,M2",
                    help="models to tune (default: every kernel model)")
+    p.add_argument("--task", default="tcds", choices=("tcds", "headpose"),
+                   help="tcds: the sweeps <model>-tuned, preset 'tuned' (the shipped one is "
+                        "src/engagerl/data/tuned.json); headpose: the sweeps "
+                        "<model>-headpose-tuned on the head-pose step protocol, preset "
+                        "'tuned-headpose' (data/tuned-headpose.json). Default tcds")
     p.add_argument("--out", default="tune-results", metavar="DIR",
                    help="sweep results (default: tune-results)")
     p.add_argument("--preset-file", default="tuned.json", metavar="FILE.json",
                    help="preset file to write; models not tuned now keep their entries "
-                        "(the shipped one is src/engagerl/data/tuned.json; default tuned.json)")
+                        "(default tuned.json)")
     p.add_argument("--top", type=int, default=STAGE2_TOP,
                    help=f"stage-1 settings re-run in stage 2 (default {STAGE2_TOP})")
     p.add_argument("--runs", type=int, default=STAGE2_RUNS,

@@ -60,9 +60,8 @@ def markdown(cmp: Comparison, command: str) -> str:
              "[95 % percentile-bootstrap interval]. P(meta > X): probability that a random run "
              "of meta scores above a random run of X (ties 1/2), [95 % bootstrap interval]; "
              "above 0.5 meta is better. 'all': every protocol's runs together, stratified "
-             "bootstrap. Kernel agents at their `tuned` preset; on the head-pose protocols "
-             "meta is the experiment's own agent and the others keep its learners "
-             "(docs/baselines.md).", ""]
+             "bootstrap. Kernel agents at their `tuned` preset (TCDS) and `tuned-headpose` "
+             "preset (head pose): the same tuning budget for each (docs/baselines.md).", ""]
     protocols = list(dict.fromkeys(r["protocol"] for r in rows))
     for protocol in protocols:
         sub = sorted((r for r in rows if r["protocol"] == protocol), key=lambda r: -r["iqm"])

@@ -11,11 +11,12 @@ scores with a stratified bootstrap (runs resampled within each protocol). The in
 from :func:`scipy.stats.bootstrap` (rliable, the reference implementation, does not import with
 this project's pandas 3).
 
-Agents: the kernel models at their ``tuned`` preset (``engagerl tune``). On the head-pose
-protocols every kernel agent keeps the experiment's learners (gamma and the learning rates of
-the named configuration, ``calibrated`` by default) and takes its exploration parameters from
-its ``tuned`` preset; ``meta`` is the experiment's own agent (the seed paper's model with the
-calibrated settings). The deep agents (extra ``deep``) run on the TCDS protocol only.
+Agents: the kernel models at their ``tuned`` preset on the TCDS protocol and at their
+``tuned-headpose`` preset on the head-pose protocols (``engagerl tune``: the same budget for
+each; on head pose the learners are held at the ``calibrated`` configuration's values and the
+other parameters searched), every one with the TCDS code's sigma rule (``meta_sigma='level'``).
+The person and estimator are those of the named configuration (``calibrated``). The deep agents
+(extra ``deep``) run on the TCDS protocol only.
 """
 
 from __future__ import annotations
@@ -44,8 +45,6 @@ from engagerl.task import TaskConfig
 
 PROTOCOLS: tuple[str, ...] = ("tcds", "headpose-step", "headpose-impulse", "headpose-noise")
 REFERENCE = "meta"
-LEARNERS = ("gamma", "alpha_c", "alpha_a", "alpha_q")
-"""Parameters of the shared learners, taken from the experiment on the head-pose protocols."""
 CONFIDENCE = 0.95
 N_BOOT = 2000
 TABLE_METRICS = ("engagement_mad", "param_mad", "max_deviation", "trials_to_90")
@@ -144,17 +143,14 @@ def prob_improvement_interval(x: np.ndarray, y: np.ndarray, seed: int = 0
 
 # ---------------------------------------------------------------------------------------
 # Agents on protocols.
-def kernel_params(agent: str, exp: HeadposeExperiment | None) -> dict[str, float]:
-    """An agent's parameters: its tuned preset, with the experiment's learners on head pose."""
+def preset_for(protocol: str) -> str:
+    return "tuned" if protocol == "tcds" else "tuned-headpose"
+
+
+def kernel_params(agent: str, protocol: str) -> dict[str, float]:
+    """An agent's parameters on a protocol: its tuned preset for that task."""
     m = get_model(agent)
-    if exp is not None and agent == REFERENCE:
-        return exp.params()
-    params = preset_params(agent, "tuned")
-    if exp is not None:
-        learn = exp.params()
-        for k in LEARNERS:
-            if k in m.uses:
-                params[k] = learn[k]
+    params = preset_params(agent, preset_for(protocol))
     return {k: (v if k in m.uses else DEFAULTS[k]) for k, v in params.items()}
 
 
@@ -168,8 +164,7 @@ def _experiment(settings: CompareSettings) -> HeadposeExperiment:
 
 
 def _for_agent(exp: HeadposeExperiment, agent: str) -> HeadposeExperiment:
-    if agent == REFERENCE:
-        return exp
+    # The tuning ran every model with the TCDS code's sigma rule (the sweeps have no other).
     return exp.with_changes(model=agent, meta_sigma="level")
 
 
@@ -202,7 +197,7 @@ def run_agent(agent: str, protocol: str, settings: CompareSettings,
                        seed=protocol_seed(seed, "compare-tcds"))
         return AgentResult(protocol, agent, e.mean(axis=1), e, time.perf_counter() - t0)
     if protocol == "tcds":
-        res = simulate(agent, kernel_params(agent, None), runs=runs,
+        res = simulate(agent, kernel_params(agent, protocol), runs=runs,
                        seed=protocol_seed(seed, "compare-tcds"), task=tcds_task(settings),
                        trace=True)
         assert res.trace is not None
@@ -210,7 +205,7 @@ def run_agent(agent: str, protocol: str, settings: CompareSettings,
         return AgentResult(protocol, agent, res.mean_engagement.copy(), e[:, 1:],
                            time.perf_counter() - t0)
     ea = _for_agent(exp, agent)
-    params = kernel_params(agent, exp)
+    params = kernel_params(agent, protocol)
     if protocol == "headpose-step":
         st = run_steps(ea, runs=runs, seed=seed, params=params, protocol="compare-steps")
         e = st.engagement[:, 1:]
@@ -313,11 +308,13 @@ def run_compare(settings: CompareSettings, *, progress: bool = False,
                          f"{', '.join(PROTOCOLS)}")
     from engagerl.models import tuned_presets
 
-    tuned = tuned_presets()
-    untuned = [a for a in settings.agents if a in MODELS and a not in tuned]
-    if untuned:
-        raise UsageError(f"no tuned preset for {', '.join(untuned)}; run engagerl tune "
-                         f"--models {','.join(untuned)} first")
+    for preset in dict.fromkeys(preset_for(p) for p in settings.protocols):
+        tuned = tuned_presets(preset)
+        untuned = [a for a in settings.agents if a in MODELS and a not in tuned]
+        if untuned:
+            task = "tcds" if preset == "tuned" else "headpose"
+            raise UsageError(f"no {preset!r} preset for {', '.join(untuned)}; run engagerl "
+                             f"tune --task {task} --models {','.join(untuned)} first")
     exp = _experiment(settings)
     jobs = [(p, a) for p in settings.protocols for a in settings.agents
             if p == "tcds" or a in MODELS]
@@ -352,17 +349,14 @@ def manifest(cmp: Comparison, command: str) -> dict[str, Any]:
     """What was run: the settings, each agent's parameters, seeds and times."""
     import engagerl
 
-    exp = _experiment(cmp.settings)
     return {
         "command": command,
         "engagerl": engagerl.__version__,
         "settings": settings_dict(cmp.settings),
         "seconds": round(cmp.seconds, 2),
-        "params": {"tcds": {a: kernel_params(a, None) for a in cmp.settings.agents
-                            if a in MODELS},
-                   "headpose": {a: kernel_params(a, exp) for a in cmp.settings.agents
-                                if a in MODELS}},
-        "headpose_config": exp.describe(),
+        "params": {p: {a: kernel_params(a, p) for a in cmp.settings.agents if a in MODELS}
+                   for p in cmp.settings.protocols},
+        "headpose_config": _experiment(cmp.settings).describe(),
     }
 
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -26,9 +27,13 @@ STAGE2_SEED = 1202
 TUNED_FORMAT = 1
 
 
-def sweep_name(model: str) -> str:
+TASKS = ("tcds", "headpose")
+"""Where the tuning runs: the TCDS task, or the head-pose step protocol (its own preset)."""
+
+
+def sweep_name(model: str, task: str = "tcds") -> str:
     """The shipped sweep file of a model's stage 1."""
-    return f"{model}-tuned"
+    return f"{model}-tuned" if task == "tcds" else f"{model}-{task}-tuned"
 
 
 def _executor(workers: int) -> Any:
@@ -38,14 +43,15 @@ def _executor(workers: int) -> Any:
 
 
 def tune_model(model: str, out_dir: Path, *, top: int = STAGE2_TOP, runs: int = STAGE2_RUNS,
-               seed: int = STAGE2_SEED, workers: int = 1, progress: bool | None = None
-               ) -> dict[str, Any]:
-    """Both stages for one model; returns its entry of ``tuned.json``."""
-    from engagerl.sweep import load_results, load_spec, parse_spec, run_sweep
+               seed: int = STAGE2_SEED, workers: int = 1, progress: bool | None = None,
+               task: str = "tcds") -> dict[str, Any]:
+    """Both stages for one model; returns its entry of the preset file."""
+    from engagerl.sweep import load_results, load_spec, run_sweep
     from engagerl.sweep.analyze import best_table
+    from engagerl.sweep.spec import Axis
 
     m = get_model(model)
-    spec = load_spec(sweep_name(model))
+    spec = load_spec(sweep_name(model, task))
     t0 = time.perf_counter()
     run_sweep(spec, out_dir / "search", executor=_executor(workers), progress=progress)
     manifest, df = load_results(out_dir / "search")
@@ -53,13 +59,11 @@ def tune_model(model: str, out_dir: Path, *, top: int = STAGE2_TOP, runs: int = 
     first = best_table(df, manifest, top=top)
     fixed = {k: v for k, v in spec.params.items()
              if k in m.uses and k not in names and v != DEFAULTS[k]}
-    stage2 = parse_spec({
-        "sweep": {"model": model, "seed": seed, "runs": runs, "base": spec.base,
-                  "name": f"{sweep_name(model)}-top{top}",
-                  "description": f"the {top} best of {spec.name}, {runs} fresh runs each"},
-        "params": fixed,
-        "list": {n: [float(x) for x in first[n]] for n in names},
-    }, source=f"stage 2 of {spec.name}")
+    # Stage 2: the same sweep (task, fixed parameters) with the `top` settings as a list.
+    stage2 = replace(spec, name=f"{spec.name}-top{top}", seed=seed, runs=runs, grid=(),
+                     random=(), samples=0, store_runs=True,
+                     listed=tuple(Axis(n, tuple(float(x) for x in first[n])) for n in names),
+                     description=f"the {top} best of {spec.name}, {runs} fresh runs each")
     run_sweep(stage2, out_dir / "top", executor=_executor(workers), progress=progress)
     manifest2, df2 = load_results(out_dir / "top")
     best = best_table(df2, manifest2, top=1).iloc[0]
@@ -67,7 +71,7 @@ def tune_model(model: str, out_dir: Path, *, top: int = STAGE2_TOP, runs: int = 
     return {
         "params": params,
         "search": {"sweep": spec.name, "samples": spec.samples, "runs": spec.runs,
-                   "seed": spec.seed, "best_5run_mean": float(first["engagement_mean"].iloc[0])},
+                   "seed": spec.seed, "best_stage1_mean": float(first["engagement_mean"].iloc[0])},
         "stage2": {"top": top, "runs": runs, "seed": seed,
                    "engagement_mean": float(best["engagement_mean"]),
                    "engagement_std": float(best["engagement_std"]),
@@ -79,7 +83,7 @@ def tune_model(model: str, out_dir: Path, *, top: int = STAGE2_TOP, runs: int = 
 
 def tune(models: Sequence[str], out_dir: str | Path, preset_file: str | Path, *,
          command: str, top: int = STAGE2_TOP, runs: int = STAGE2_RUNS, seed: int = STAGE2_SEED,
-         workers: int = 1, progress: bool | None = None,
+         workers: int = 1, progress: bool | None = None, task: str = "tcds",
          note: Callable[[str], None] = print) -> dict[str, Any]:
     """Tune each model (resuming finished sweeps in ``out_dir``) and write the preset file.
 
@@ -88,12 +92,14 @@ def tune(models: Sequence[str], out_dir: str | Path, preset_file: str | Path, *,
     """
     for name in models:
         get_model(name)
+    if task not in TASKS:
+        raise UsageError(f"unknown tuning task {task!r}; valid: {', '.join(TASKS)}")
     if top < 1 or runs < 1:
         raise UsageError("--top and --runs must be >= 1")
     out = check_output_dir(out_dir)
     preset_path = Path(preset_file)
     check_output_file(preset_path, inputs=[])
-    data: dict[str, Any] = {"format": TUNED_FORMAT, "models": {}}
+    data: dict[str, Any] = {"format": TUNED_FORMAT, "task": task, "models": {}}
     if preset_path.exists():
         try:
             data = json.loads(preset_path.read_text())
@@ -102,7 +108,7 @@ def tune(models: Sequence[str], out_dir: str | Path, preset_file: str | Path, *,
                              "--preset-file") from None
     for name in models:
         entry = tune_model(name, out / name, top=top, runs=runs, seed=seed, workers=workers,
-                           progress=progress)
+                           progress=progress, task=task)
         entry["command"] = command
         data["models"][name] = entry
         data["models"] = {k: data["models"][k] for k in MODELS if k in data["models"]}
