@@ -30,7 +30,6 @@ from engagerl.experiments.settings import HeadposeExperiment
 from engagerl.scene.session import scene_impulses
 from engagerl.scene.sim import Interaction, SceneSettings
 
-
 WARMUP = 5
 
 

@@ -198,7 +198,8 @@ def _tables(args: argparse.Namespace, exp: HeadposeExperiment, settings: SceneSe
                     disable=args.no_progress)
 
     cells = compare_tables(exp, runs=runs, seed=seed, settings=settings, progress=bar)
-    head = "ideal head" if settings.ideal_head else "physical head"
+    head = ("ideal head" if settings.ideal_head else
+            f"physical head ({settings.head_peak_speed:g} deg/s peak)")
     title = (f"Config {exp.name}, {head}: scene vs abstract channel, {runs} runs per duration, "
              f"seed {seed}")
     text = markdown(cells, title=title)
