@@ -11,9 +11,11 @@ with ``PYTHONPATH`` pointing at the copy's ``src`` and ``NUMBA_CACHE_DIR`` insid
 the mutant is compiled from scratch and nothing outside the copy is touched. A mutation is
 *caught* when that run fails. The unmutated copy is run first: it must pass, or the check
 stops. The test files that pin numbers run first (``FIRST``), so a caught mutant usually
-stops within seconds of its compilation; the collection is the default run's all the same.
-Tests that already fail in the unmutated copy (work in progress elsewhere) are deselected in
-the mutant runs and listed in the output.
+stops within seconds of its compilation; only a mutant that survives them needs the rest of
+the default run. The unmutated copy must pass the pinning tests; before the first whole default
+run of a mutant, the unmutated copy's whole default run is made too (``--full-baseline``: at the
+start), and the tests that already fail there (work in progress elsewhere) are deselected from
+then on and listed in the output.
 
     python benchmarks/mutation_check.py                 # every mutation (about 1-2 min each)
     python benchmarks/mutation_check.py --list
@@ -30,10 +32,12 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -160,52 +164,59 @@ def apply(dest: Path, m: Mutation) -> None:
     path.write_text(text.replace(m.old, m.new))
 
 
-def _pytest(dest: Path, targets: list[str], timeout: float) -> tuple[int, list[str], float]:
+def _pytest(dest: Path, targets: list[str], timeout: float, *, stop_at_first: bool = True
+            ) -> tuple[int, list[str], float]:
     env = dict(os.environ)
     env["PYTHONPATH"] = str(dest / "src")
     env["NUMBA_CACHE_DIR"] = str(dest / ".numba-cache")
     env.pop("PYTEST_ADDOPTS", None)
+    opts = [a for a in PYTEST if stop_at_first or a != "-x"]
     t0 = time.perf_counter()
+    # A session of its own, so that a timeout ends the run with every process it started.
+    proc = subprocess.Popen([sys.executable, "-m", "pytest", *opts, *EXTRA, *targets],
+                            cwd=dest, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
     try:
-        proc = subprocess.run([sys.executable, "-m", "pytest", *PYTEST, *EXTRA, *targets],
-                              cwd=dest,
-                              env=env, capture_output=True, text=True, timeout=timeout)
+        out, _ = proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate()
         return -1, [f"timed out after {timeout:.0f} s"], time.perf_counter() - t0
-    return proc.returncode, (proc.stdout + proc.stderr).splitlines(), time.perf_counter() - t0
+    return proc.returncode, out.splitlines(), time.perf_counter() - t0
 
 
-def run_tests(dest: Path, timeout: float) -> tuple[bool, str, float]:
+def _first_failure(lines: list[str], rc: int) -> str:
+    failed = [ln.split(" ", 2)[1] for ln in lines if ln.startswith(("FAILED ", "ERROR "))]
+    return failed[0] if failed else (lines[-1] if lines else f"exit {rc}")
+
+
+def run_tests(dest: Path, timeout: float, baseline: Callable[[], None]) -> tuple[bool, str, float]:
     """(failed, first failing test or last line, seconds) of the default run in ``dest``.
 
     The pinning test files (``FIRST``, all part of the default run) go first; only when they
-    pass is the rest of the default run needed to decide.
+    pass is the rest of the default run needed to decide, and then ``baseline()`` first
+    deselects what fails without any mutation.
     """
-    seconds = 0.0
-    lines: list[str] = []
-    for targets in ([t for t in FIRST if (dest / t).is_file()], []):
-        rc, lines, sec = _pytest(dest, targets, timeout)
-        seconds += sec
-        if rc == -1:
-            return False, lines[0], seconds
-        if rc != 0:
-            failed = [ln.split(" ", 2)[1] for ln in lines
-                      if ln.startswith(("FAILED ", "ERROR "))]
-            return True, failed[0] if failed else (lines[-1] if lines else f"exit {rc}"), \
-                seconds
+    first = [t for t in FIRST if (dest / t).is_file()]
+    rc, lines, seconds = _pytest(dest, first, timeout)
+    if rc == -1:
+        return False, lines[0], seconds
+    if rc != 0:
+        return True, _first_failure(lines, rc), seconds
+    baseline()
+    rc, lines, sec = _pytest(dest, [], timeout)
+    seconds += sec
+    if rc == -1:
+        return False, lines[0], seconds
+    if rc != 0:
+        return True, _first_failure(lines, rc), seconds
     return False, lines[-1] if lines else "", seconds
 
 
 def baseline_failures(dest: Path, timeout: float) -> tuple[list[str] | None, float]:
     """The default run of the unmutated copy, to the end: the ids of the tests that fail
     (None if it timed out)."""
-    global PYTEST
-    saved = PYTEST
-    PYTEST = tuple(a for a in PYTEST if a != "-x")
-    try:
-        rc, lines, sec = _pytest(dest, [], timeout)
-    finally:
-        PYTEST = saved
+    rc, lines, sec = _pytest(dest, [], timeout, stop_at_first=False)
     if rc == -1:
         return None, sec
     failed = [ln.split(" ", 2)[1] for ln in lines if ln.startswith(("FAILED ", "ERROR "))]
@@ -227,7 +238,10 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--only", default="", help="comma-separated mutation names")
     ap.add_argument("--list", action="store_true", help="list the mutations and exit")
-    ap.add_argument("--no-baseline", action="store_true", help="skip the unmutated run")
+    ap.add_argument("--no-baseline", action="store_true", help="skip the unmutated runs")
+    ap.add_argument("--full-baseline", action="store_true",
+                    help="run the unmutated copy's whole default run at the start (otherwise "
+                         "only when a mutant survives the pinning tests)")
     ap.add_argument("--timeout", type=float, default=1200.0,
                     help="seconds per test run (default 1200)")
     ap.add_argument("--keep", action="store_true", help="keep the temporary copies")
@@ -273,23 +287,41 @@ def main(argv: list[str] | None = None) -> int:
 
     rows: list[tuple[str, str, str, float]] = []
     try:
+        state: dict[str, bool] = {"full_baseline": False}
+
+        def full_baseline() -> None:
+            """Once, before the first full default run of a mutant: which tests fail without
+            any mutation (work in progress elsewhere); they are deselected from then on."""
+            if state["full_baseline"] or args.no_baseline:
+                return
+            state["full_baseline"] = True
+            dest = base / "baseline-full"
+            fresh(dest)
+            broken, sec = baseline_failures(dest, args.timeout)
+            if broken is None:
+                raise RuntimeError(f"the unmutated copy's default run timed out ({sec:.0f} s)")
+            print(f"baseline (no mutation), whole default run: {len(broken)} test(s) fail "
+                  f"already in {sec:.0f} s" + (f", deselected from now on: {', '.join(broken)}"
+                                                if broken else ""), flush=True)
+            for t in broken:
+                EXTRA.append(f"--deselect={t}" if "::" in t else f"--ignore={t}")
+            if not args.keep:
+                shutil.rmtree(dest)
+
         if not args.no_baseline:
             dest = base / "baseline"
             fresh(dest)
             check_imports_copy(dest)
-            broken, sec = baseline_failures(dest, args.timeout)
-            if broken is None:
-                print(f"baseline (no mutation): timed out after {sec:.0f} s", file=sys.stderr)
+            rc, lines, sec = _pytest(dest, [t for t in FIRST if (dest / t).is_file()],
+                                     args.timeout)
+            if rc != 0:
+                print("baseline (no mutation): the pinning tests fail "
+                      f"({_first_failure(lines, rc)}); the unmutated copy must pass them first",
+                      file=sys.stderr)
                 return 2
-            if broken:
-                # Tests that fail without any mutation say nothing about a mutant: they are
-                # deselected (and listed), so that the check measures the other tests.
-                print(f"baseline (no mutation): {len(broken)} test(s) fail already, deselected "
-                      f"in the mutant runs: {', '.join(broken)}", flush=True)
-                for t in broken:
-                    EXTRA.append(f"--deselect={t}" if "::" in t else f"--ignore={t}")
-            print(f"baseline (no mutation): passes in {sec:.0f} s"
-                  + (" with those deselected" if broken else ""), flush=True)
+            print(f"baseline (no mutation): the pinning tests pass in {sec:.0f} s", flush=True)
+            if args.full_baseline:
+                full_baseline()
             if not args.keep:
                 shutil.rmtree(dest)
         for m in chosen:
@@ -300,7 +332,7 @@ def main(argv: list[str] | None = None) -> int:
             except LookupError as exc:
                 print(exc, file=sys.stderr)
                 return 2
-            failed, detail, sec = run_tests(dest, args.timeout)
+            failed, detail, sec = run_tests(dest, args.timeout, full_baseline)
             verdict = "caught" if failed else "MISSED"
             rows.append((m.name, verdict, detail, sec))
             print(f"{m.name:22s} {verdict:7s} {sec:6.0f} s  {detail}", flush=True)
