@@ -3,6 +3,8 @@ on a task whose answer is known, and the online scoring API. Skipped without the
 
 from __future__ import annotations
 
+import json
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -216,3 +218,69 @@ def test_run_online_head_pose_task_records_true_engagement():
 def test_run_online_bad_input_is_one_clear_error(call, message):
     with pytest.raises(UsageError, match=message):
         call()
+
+
+# -- the tuning command -----------------------------------------------------------------------
+def test_tune_writes_table_and_best_and_resumes(tmp_path, monkeypatch, capsys):
+    from engagerl.deep import tune
+
+    grid = [{"learning_rate_q": 1e-3}, {"learning_rate_q": 3e-3}]
+    monkeypatch.setitem(tune.GRIDS, "pdqn", grid)
+    argv = ["--agents", "pdqn", "--runs", "2", "--steps", "30", "--out", str(tmp_path),
+            "--no-progress"]
+    assert tune.main(argv) == 0
+    rows = tune.read_rows(tmp_path / "tuning.csv")
+    assert [json.loads(r["setting"]) for r in rows] == grid
+    best = json.loads((tmp_path / "best.json").read_text())["best"]["pdqn"]
+    scores = [float(r["mean_engagement"]) for r in rows]
+    assert best["mean_engagement"] == max(scores)
+    assert best["setting"] == grid[int(np.argmax(scores))]
+    # a setting's score is the mean over its runs of run_online's per-run means
+    e = run_online("pdqn", {}, steps=30, runs=2, seed=tune.TUNING_SEED,
+                   budget={"preset": "default", "params": grid[0]})
+    assert scores[0] == pytest.approx(e.mean(axis=1).mean(), abs=1e-12)
+    mtime = (tmp_path / "tuning.csv").stat().st_mtime_ns
+    assert tune.main(argv) == 0  # resumed: nothing left to run, the table is kept
+    assert len(tune.read_rows(tmp_path / "tuning.csv")) == 2
+    assert (tmp_path / "tuning.csv").stat().st_mtime_ns == mtime
+    capsys.readouterr()
+    assert tune.main(["--agents", "dqn", "--out", str(tmp_path)]) == 2
+    assert capsys.readouterr().err.strip().count("\n") == 0  # one line
+
+
+# -- learning on the TCDS task (slow) ---------------------------------------------------------
+BROAD = {"blocks": 1, "block_length": 2000, "width": 40.0}
+"""One block of the TCDS task with a re-engagement width of 40 instead of 10: the optimum
+(object 6, parameter -50) is a broad target, which each agent should find and hold."""
+
+
+@pytest.mark.slow
+def test_mp_dqn_finds_and_holds_a_broad_tcds_optimum():
+    e = run_online("pdqn", BROAD, steps=2000, runs=1, seed=1)
+    assert e[0, -400:].mean() > 8.0  # a random policy stays near 0.3
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("agent", ["ppo", "sac"])
+def test_sb3_agents_learn_through_the_flat_action(agent):
+    e = run_online(agent, BROAD, steps=2000, runs=1, seed=1)
+    assert e[0, -400:].mean() > 3.0
+
+
+def test_tuned_preset_is_the_recorded_choice():
+    """The shipped ``tuned`` settings are those the recorded tuning chose, and that choice is
+    the best row of the recorded table within the current grid."""
+    from pathlib import Path
+
+    from engagerl.deep import PRESETS, tune
+
+    folder = Path(tune.__file__).parent / "tuning"
+    record = json.loads((folder / "best.json").read_text())
+    assert record["seed"] == tune.TUNING_SEED and record["steps"] == 5000
+    rows = tune.read_rows(folder / "tuning.csv")
+    grid = {(a, json.dumps(s, sort_keys=True)) for a in tune.GRIDS for s in tune.GRIDS[a]}
+    current = [r for r in rows if (r["agent"], r["setting"]) in grid]
+    assert len(current) == sum(len(g) for g in tune.GRIDS.values())  # the whole grid ran
+    assert tune.best_settings(current) == record["best"]
+    for agent in DEEP_AGENTS:
+        assert PRESETS["tuned"][agent] == record["best"][agent]["setting"]

@@ -1,11 +1,15 @@
 """Named hyperparameter settings of the deep agents (no heavy imports here).
 
-``default`` is each configuration dataclass's own defaults; ``tuned`` the setting chosen by
-the tuning budget of ``docs/baselines.md`` ("Deep baselines"), found with::
+``default`` is each configuration dataclass's own defaults; ``tuned`` the best setting of
+each agent's grid (:data:`engagerl.deep.tune.GRIDS`) under the tuning budget of
+``docs/baselines.md`` ("Deep baselines"): 2 online runs of the whole 5000-decision TCDS task
+per setting, on the tuning seed :data:`TUNING_SEED`, which the comparison does not use. Found
+with::
 
-    python -m engagerl.deep.tune --out deep-tuning
+    python -m engagerl.deep.tune --runs 2 --steps 5000 --out deep-tuning
 
-on tuning seeds that the comparison does not use (:data:`TUNING_SEED`).
+whose table and choice are kept in ``src/engagerl/deep/tuning/`` (``tuning.csv``,
+``best.json``; the test suite checks that ``tuned`` is ``best.json``'s choice).
 """
 
 from __future__ import annotations
@@ -22,7 +26,12 @@ TUNING_SEED = 20_261_215
 
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "default": {"ppo": {}, "sac": {}, "pdqn": {}},
-    "tuned": {"ppo": {}, "sac": {}, "pdqn": {}},
+    "tuned": {
+        # mean engagement on the tuning runs: 1.42 (PPO), 4.53 (SAC), 4.35 (MP-DQN)
+        "ppo": {"learning_rate": 0.01, "n_steps": 32, "batch_size": 32},
+        "sac": {"learning_rate": 0.03},
+        "pdqn": {"learning_rate_q": 0.003, "learning_rate_actor": 0.0003, "epsilon_end": 0.05},
+    },
 }
 
 
