@@ -340,3 +340,21 @@ def test_ideal_head_tables_match_the_abstract_channel():
                            settings=SceneSettings(ideal_head=True), durations=[1, 5, 10])
     assert len(cells) == 12
     assert sum(c.overlap for c in cells) >= 11, [(c.table, c.duration, c.z) for c in cells]
+
+
+def test_cli_without_an_opengl_context_says_how_to_get_one(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "DISPLAY"}
+    env["MUJOCO_GL"] = "glfw"  # needs a display: no context can be made
+    r = subprocess.run([sys.executable, "-m", "engagerl.cli", "scene", "--protocol", "step",
+                        "--trials", "2", "--video", "--no-progress", "--out",
+                        str(tmp_path / "o")], capture_output=True, text=True, env=env,
+                       timeout=120)
+    assert r.returncode == 2, r.stderr
+    last = r.stderr.strip().splitlines()[-1]
+    assert "cannot render the scene" in last and "MUJOCO_GL=egl" in last
+    assert "Traceback" not in r.stderr
+    assert not (tmp_path / "o" / "trials.csv").exists()

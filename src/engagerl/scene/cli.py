@@ -85,6 +85,9 @@ def require_extra() -> None:
             importlib.import_module(name)
         except ImportError:
             missing.append(name)
+        except RuntimeError as exc:  # mujoco refuses an unknown MUJOCO_GL at import
+            raise UsageError(f"cannot load {name}: {exc}; use MUJOCO_GL=egl (headless) or "
+                             "osmesa") from None
     if missing:
         raise UsageError(f"the scene needs the optional extra 'scene' (missing: "
                          f"{', '.join(missing)}); install it with: {EXTRA_HINT}")
@@ -138,6 +141,8 @@ def cmd_scene(args: argparse.Namespace) -> int:
 
     bar = tqdm(total=n, desc="scene", unit="trial", file=sys.stderr, disable=args.no_progress)
     try:
+        if n_video or snapshot is not None:
+            session.interaction.physics.render("overview", 320, 240)  # fails early without GL
         if n_video:
             _run_with_video(session, n_video, out / "scene.mp4", bar)
         while session.trials_done < n - (1 if args.snapshot else 0):
@@ -148,6 +153,7 @@ def cmd_scene(args: argparse.Namespace) -> int:
             bar.update(1)
     finally:
         bar.close()
+        session.interaction.physics.close()
 
     from engagerl.io import atomic_open, write_csv_atomic
     from engagerl.scene.video import summary_plot

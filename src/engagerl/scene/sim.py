@@ -36,6 +36,7 @@ abstract channel does. The engagement itself follows the task's dynamics (docs/m
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -335,7 +336,15 @@ class ScenePhysics:
             if width > m.vis.global_.offwidth or height > m.vis.global_.offheight:
                 raise UsageError(f"frame {width}x{height} exceeds the scene's offscreen buffer "
                                  f"({m.vis.global_.offwidth}x{m.vis.global_.offheight})")
-            self._renderers[key] = self._mj.Renderer(m, height, width)
+            try:
+                self._renderers[key] = self._mj.Renderer(m, height, width)
+            except Exception as exc:  # no OpenGL context: say how to get one, in one line
+                gl = os.environ.get("MUJOCO_GL", "(unset)")
+                raise UsageError(
+                    f"cannot render the scene with MUJOCO_GL={gl} ({type(exc).__name__}: "
+                    f"{str(exc).splitlines()[0] if str(exc) else 'no detail'}); headless "
+                    "rendering needs Mesa's EGL (Debian: libegl-mesa0, MUJOCO_GL=egl) or "
+                    "OSMesa (libosmesa6, MUJOCO_GL=osmesa)") from None
         return self._renderers[key]
 
     def close(self) -> None:
