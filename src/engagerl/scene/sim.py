@@ -412,6 +412,10 @@ class Interaction:
         self.settings = settings or SceneSettings()
         self.task = scene_task(task or TaskConfig(reward_source="headpose"), self.settings)
         self.physics = ScenePhysics(self.settings)
+        if self.task.hp_n_obs > self.physics.control_steps:
+            raise UsageError(f"hp_n_obs={self.task.hp_n_obs} head-pose readings do not fit in "
+                             f"the trial's {self.physics.control_steps} control steps; lower "
+                             "hp_n_obs or raise trial_duration")
         self._a_star, self._mu_star = self.task.schedule_arrays()
         self.reset(seed)
 
