@@ -255,16 +255,12 @@ BROAD = {"blocks": 1, "block_length": 2000, "width": 40.0}
 
 
 @pytest.mark.slow
-def test_mp_dqn_finds_and_holds_a_broad_tcds_optimum():
-    e = run_online("pdqn", BROAD, steps=2000, runs=1, seed=1)
-    assert e[0, -400:].mean() > 8.0  # a random policy stays near 0.3
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("agent", ["ppo", "sac"])
-def test_sb3_agents_learn_through_the_flat_action(agent):
+@pytest.mark.parametrize("agent", DEEP_AGENTS)
+def test_each_agent_finds_and_holds_a_broad_tcds_optimum(agent):
+    """Tuned presets, seed 1: the last 400 decisions' engagement was 9.91 (PPO), 9.94 (SAC),
+    9.66 (MP-DQN) when written; a random policy stays near 0.3."""
     e = run_online(agent, BROAD, steps=2000, runs=1, seed=1)
-    assert e[0, -400:].mean() > 3.0
+    assert e[0, -400:].mean() > 8.0
 
 
 def test_tuned_preset_is_the_recorded_choice():
