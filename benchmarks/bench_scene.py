@@ -9,7 +9,9 @@ Pinned to one core (``os.sched_setaffinity``; MuJoCo and the online agent are si
 Each row is the best of ``--repeats`` passes of a session of the ``calibrated`` configuration
 (impulse protocol): one trial = the agent's decision, 1.2 s of simulated gesture and head
 motion (240 physics steps of 5 ms, servo references every 10 ms), 5 yaw readings, the
-estimator, the reward and the agent's learning step. The frame rows time
+estimator, the reward and the agent's learning step (the camera tracker's row: a tenth of the
+trials, each reading one 200x150 segmentation image of the robot's tracking camera per yaw
+sample). The frame rows time
 ``ScenePhysics.render`` of the overview camera at 320x240 (``MUJOCO_GL``: egl unless set),
 alone and with the video's text overlay and H.264 encoding. The 1-minute load average is
 printed: other processes on the machine lower every number.
@@ -33,7 +35,7 @@ def _load() -> str:
         return "n/a"
 
 
-def bench_trials(trials: int, repeats: int, ideal: bool) -> float:
+def bench_trials(trials: int, repeats: int, ideal: bool, tracker: str = "sensor") -> float:
     from engagerl.experiments.configs import get_config
     from engagerl.scene.session import Session, protocol_schedule
     from engagerl.scene.sim import SceneSettings
@@ -42,8 +44,9 @@ def bench_trials(trials: int, repeats: int, ideal: bool) -> float:
     best = 0.0
     for rep in range(repeats):
         mu = protocol_schedule(exp, "step", trials=trials)
-        s = Session.start("meta", exp, exp.task(mu), SceneSettings(ideal_head=ideal), seed=rep)
-        s.step()  # first call: load the compiled kernel
+        s = Session.start("meta", exp, exp.task(mu),
+                          SceneSettings(ideal_head=ideal, tracker=tracker), seed=rep)
+        s.step()  # first call: load the compiled kernel (and calibrate the camera tracker)
         t0 = time.perf_counter()
         for _ in range(trials - 1):
             s.step()
@@ -102,6 +105,8 @@ def main() -> None:
         ("trials/s, physical head (no rendering)", bench_trials(args.trials, args.repeats,
                                                                 False)),
         ("trials/s, ideal head (no rendering)", bench_trials(args.trials, args.repeats, True)),
+        ("trials/s, camera tracker (200x150 images)", bench_trials(
+            max(20, args.trials // 10), args.repeats, False, "camera")),
         ("frames/s, render 320x240 (with physics)", bench_frames(args.frames, args.repeats,
                                                                  False)),
         ("frames/s, render + overlay + H.264", bench_frames(args.frames, args.repeats, True)),

@@ -358,3 +358,27 @@ def test_cli_without_an_opengl_context_says_how_to_get_one(tmp_path):
     assert "cannot render the scene" in last and "MUJOCO_GL=egl" in last
     assert "Traceback" not in r.stderr
     assert not (tmp_path / "o" / "trials.csv").exists()
+
+
+def test_camera_tracker_reads_the_yaw_from_the_robot_camera_image():
+    ph = ScenePhysics(SceneSettings(tracker="camera"))
+    _renderable(ph)
+    for target in (-52.0, -21.0, 4.0, 37.0):
+        got = ph.run_trial(0, 0.5, np.full(5, target))
+        # read from pixels (the nose on the head's silhouette), not from the joint
+        # (pixel quantisation: RMS error 0.4 degrees, at most 1.4, over -58..58 degrees)
+        assert abs(got[-1] - ph.head_yaw()) < 1.5, (target, got, ph.head_yaw())
+        assert abs(got[-1] - target) < 1.5
+    # a face turned further than the calibration saturates instead of failing
+    got = ph.run_trial(0, 0.5, np.full(5, 80.0))
+    assert 55.0 <= got[-1] <= 60.0
+    # the reading comes from the image: a nose moved 2 cm sideways on the face moves it
+    ph.run_trial(0, 0.5, np.full(5, 0.0))
+    before = ph.camera_yaw()
+    ph.model.geom("p_nose").pos[1] += 0.02
+    ph.run_trial(0, 0.5, np.full(5, 0.0))
+    assert abs(ph.camera_yaw() - before) > 3.0 and abs(ph.head_yaw()) < 0.3
+    # and the sensor tracker does read the joint
+    ph2 = ScenePhysics()
+    got = ph2.run_trial(0, 0.5, np.full(5, -21.0))
+    assert got[-1] == pytest.approx(ph2.head_yaw(), abs=1e-9)

@@ -141,7 +141,7 @@ def cmd_scene(args: argparse.Namespace) -> int:
 
     bar = tqdm(total=n, desc="scene", unit="trial", file=sys.stderr, disable=args.no_progress)
     try:
-        if n_video or snapshot is not None:
+        if n_video or snapshot is not None or settings.tracker == "camera":
             session.interaction.physics.render("overview", 320, 240)  # fails early without GL
         if n_video:
             _run_with_video(session, n_video, out / "scene.mp4", bar)

@@ -63,7 +63,8 @@ class SceneEnv(gym.Env[np.ndarray, tuple[int, np.ndarray]]):
     tracker samples, degrees), ``optimal_action`` (0-based) and ``mu_star``.
 
     ## Version History
-    * v0: the scene of engagerl 0.1 (sensor-read yaw, position-servo head and arm).
+    * v0: the scene of engagerl 0.1 (position-servo head and arm; yaw from the head's joint
+      sensor, or from the robot camera's image with ``tracker="camera"``).
     """
 
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 1}

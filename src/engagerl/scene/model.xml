@@ -80,6 +80,10 @@
         <geom name="r_eye_r" type="sphere" pos="0.052 -0.022 0.012" size="0.012" rgba="0.1 0.5 0.95 1"/>
         <!-- The robot's head camera, looking at the person over the cubes. -->
         <camera name="robot_head" pos="0.062 0 0.0" xyaxes="0 -1 0 0.2 0 1" fovy="60"/>
+        <!-- The robot's face-tracking camera (a narrow field of view on the person's head),
+             read by the camera tracker. -->
+        <camera name="robot_tracker" mode="targetbody" target="face_target" pos="0.062 0 0.02"
+                fovy="16"/>
       </body>
       <!-- The pointing arm (right): shoulder yaw (azimuth), shoulder pitch (elevation), elbow,
            wrist. At zero the arm points straight ahead, horizontally. -->
@@ -135,6 +139,7 @@
     </body>
 
     <body name="lookat" pos="0.3 0 0.92"/>
+    <body name="face_target" pos="0.85 0 1.2"/>
     <!-- The overview camera: behind the robot, to its left (the side of cubes 1-3), above; aimed past the cubes at the person. -->
     <camera name="overview" mode="targetbody" target="lookat" pos="-1.3 0.85 1.8" fovy="40"/>
   </worldbody>

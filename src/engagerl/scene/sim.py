@@ -23,6 +23,9 @@ and a seated person. A trial lasts ``trial_duration`` simulated seconds:
   channel's distribution.
 * **Sensors.** At the end of each window the ``head_yaw`` sensor (a joint-position sensor on the
   neck's yaw hinge, the heading of the face) is read: ``n`` yaw samples per trial, in degrees.
+  With ``tracker='camera'`` the yaw is read from the image of the robot's face-tracking camera
+  instead (:meth:`ScenePhysics.camera_yaw`: where the nose sits on the head's silhouette,
+  through a lookup table calibrated once at known yaws).
 
 The person's engagement, the gaze targets and the tracker are in :class:`Interaction`: the
 targets are drawn from the project's head-pose model (``engagerl.headpose``; docs/model.md,
@@ -57,11 +60,15 @@ N_CUBES = 6
 CUBE_NAMES = tuple(f"cube{i}" for i in range(1, N_CUBES + 1))
 ARM_JOINTS = ("shoulder_yaw", "shoulder_pitch", "elbow", "wrist")
 HEAD_JOINTS = ("neck_yaw", "neck_pitch")
-CAMERAS = ("overview", "robot_head")
+CAMERAS = ("overview", "robot_head", "robot_tracker")
 REST_POSE = (0.0, 1.45, -0.35, 0.0)
 """The arm's resting pose (radians): hanging beside the torso, the forearm slightly forward."""
 CUBE_HALF = 0.03
 TABLE_Z = 0.72
+TRACKERS = ("sensor", "camera")
+CAMERA_TRACKER_SIZE = (200, 150)
+"""Width, height of the ``robot_tracker`` camera's image that the camera tracker reads."""
+FACE_GEOMS = ("p_head", "p_hair", "p_nose", "p_eye_l", "p_eye_r", "p_pupil_l", "p_pupil_r")
 TIMESTEP = 0.005
 """The physics time step of model.xml (s)."""
 
@@ -90,6 +97,9 @@ class SceneSettings:
     """distance (m) of the cubes from the person's neck axis"""
     cube_yaws: tuple[float, ...] = (-50.0, -30.0, -10.0, 10.0, 30.0, 50.0)
     """yaw (deg) of cubes 1..6 as seen from the person (0: looking at the robot)"""
+    tracker: str = "sensor"
+    """where the yaw is read: 'sensor' (the head_yaw joint sensor) or 'camera' (the robot's head
+    camera image; needs rendering, a few trials per second)"""
 
     def __post_init__(self) -> None:
         for name in ("trial_duration", "control_dt", "head_peak_speed", "head_min_shift",
@@ -108,6 +118,9 @@ class SceneSettings:
         if len(self.cube_yaws) != N_CUBES or not all(
                 math.isfinite(y) and abs(y) <= 80.0 for y in self.cube_yaws):
             raise UsageError(f"scene setting cube_yaws needs {N_CUBES} yaws within +-80 degrees")
+        if self.tracker not in TRACKERS:
+            raise UsageError(f"scene setting tracker={self.tracker!r}; valid: "
+                             f"{', '.join(TRACKERS)}")
         if self.trial_duration / self.control_dt < 1:
             raise UsageError("trial_duration must hold at least one control step")
 
@@ -127,6 +140,8 @@ class SceneSettings:
                     new[key] = text.lower() in ("true", "1", "yes")
                 elif isinstance(current, tuple):
                     new[key] = tuple(float(x) for x in text.split("/"))
+                elif isinstance(current, str):
+                    new[key] = text
                 else:
                     new[key] = float(text)
             except ValueError:
@@ -234,6 +249,61 @@ class ScenePhysics:
         """The ``head_yaw`` sensor (degrees) at the current state."""
         return math.degrees(float(self.data.sensordata[self._yaw_sensor]))
 
+    # -- the camera tracker -------------------------------------------------------------------
+    def face_ratio(self) -> float:
+        """Where the nose sits on the head in the robot camera's image, in head heights.
+
+        The horizontal offset of the nose's pixels from the middle of the head's silhouette
+        (head, hair and face), divided by the silhouette's height; NaN when the nose is hidden.
+        """
+        seg = self.segment("robot_tracker", *CAMERA_TRACKER_SIZE)
+        if not hasattr(self, "_face_ids"):
+            self._face_ids = np.array([self.model.geom(g).id for g in FACE_GEOMS])
+            self._nose_id = int(self.model.geom("p_nose").id)
+        head = np.isin(seg, self._face_ids)
+        nose = np.nonzero(seg == self._nose_id)[1]
+        if nose.size == 0 or not head.any():
+            return math.nan
+        rows, cols = np.nonzero(head)
+        height = rows.max() - rows.min() + 1
+        return float((nose.mean() - 0.5 * (cols.min() + cols.max())) / height)
+
+    def _calibrate_camera(self) -> None:
+        """Face ratio at known yaws (-60..60 degrees, the pointed cubes' pitch): a lookup table.
+
+        Done once, as a tracker is calibrated once for a seated person; the state is restored.
+        """
+        m, d = self.model, self.data
+        saved = (d.qpos.copy(), d.qvel.copy(), d.time)
+        pitch = self.head_pitch_to(0)  # every cube is at the same distance: the same pitch
+        yaws = np.arange(-60.0, 60.5, 2.5)
+        ratios = []
+        for yaw in yaws:
+            d.qpos[self._yaw_q] = math.radians(yaw)
+            d.qpos[self._pitch_q] = pitch
+            self._mj.mj_forward(m, d)
+            ratios.append(self.face_ratio())
+        d.qpos[:], d.qvel[:], d.time = saved
+        self._mj.mj_forward(m, d)
+        r = np.asarray(ratios)
+        if not (np.all(np.isfinite(r)) and np.all(np.diff(r) > 0)):
+            raise RuntimeError("the camera tracker's calibration is not monotonic")
+        self._cal = (r, yaws)
+        self._last_camera_yaw = 0.0
+
+    def camera_yaw(self) -> float:
+        """The head's yaw (deg) read from the robot camera's image (the calibrated face ratio).
+
+        Outside the calibrated range the reading saturates at +-60 degrees; when the nose is
+        hidden it holds its last value, as a tracker that loses the face does.
+        """
+        if not hasattr(self, "_cal"):
+            self._calibrate_camera()
+        ratio = self.face_ratio()
+        if math.isfinite(ratio):
+            self._last_camera_yaw = float(np.interp(ratio, *self._cal))
+        return self._last_camera_yaw
+
     def arm_trajectory(self, cube: int, theta_u: float) -> np.ndarray:
         """The arm's reference (control_steps x 4) for one trial: out, hold, back to rest."""
         s = self.settings
@@ -300,7 +370,7 @@ class ScenePhysics:
                     d.qpos[self._yaw_q] = math.radians(float(gaze_yaws[j]))
                     d.qvel[self._yaw_v] = 0.0
                 mj.mj_forward(m, d)
-                out[j] = self.head_yaw()
+                out[j] = self.head_yaw() if s.tracker == "sensor" else self.camera_yaw()
                 j += 1
                 if j == n:
                     # remaining control steps (none: the last window ends the trial)
