@@ -49,7 +49,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     p.add_argument("--snapshot-every", type=int, default=1000, metavar="STEPS",
                    help="write each session's agent snapshot every STEPS learned steps, to "
                         "shorten a restart (default 1000; 0: only on checkpoint and shutdown; "
-                        "the log alone already makes every step durable)")
+                        "1: before every reply); the log alone already makes every step "
+                        "durable")
     p.set_defaults(handler=cmd_serve)
 
 
