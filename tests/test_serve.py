@@ -261,7 +261,7 @@ def test_token_and_host_checks(state_dir):
         close_client(store, client)
 
 
-@pytest.mark.parametrize("snapshot_every", [0, 7, 1000])
+@pytest.mark.parametrize("snapshot_every", [0, 1, 7, 1000])
 def test_restart_continues_exactly(state_dir, snapshot_every):
     """Close the store (as a restart does) mid-session, reopen: the same decisions as one
     uninterrupted agent, whether the restart reads a snapshot, the log after it, or both."""
