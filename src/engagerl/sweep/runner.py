@@ -97,8 +97,8 @@ def check_plan_memory(plan: Plan, chunk_size: int, slots: int) -> None:
             f"runs = {spec.runs} per setting is too many for one engine call; use fewer runs")
     if slots > 1:
         hint += " or fewer --workers"
-    check_memory(need, f"sweep {spec.name}: chunks of {size} setting(s) x {spec.runs} run(s) "
-                       f"({max(slots, 1)} at a time)", hint)
+    check_memory(need, f"sweep {spec.name} ({max(slots, 1)} chunk(s) at a time, each "
+                       f"{size} setting(s) x {spec.runs} run(s))", hint)
 
 
 def run_sweep(
