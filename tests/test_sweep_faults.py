@@ -33,8 +33,6 @@ from engagerl.cli import main
 from engagerl.errors import UsageError
 from engagerl.io import DirLock
 from engagerl.sweep import Plan, SweepStore, run_sweep
-from engagerl.sweep.spec import identity_of
-from engagerl.sweep.store import check_chunk
 
 
 @pytest.fixture(scope="module")
@@ -60,6 +58,8 @@ def _one_line_error(capsys, code: int = 2) -> str:
 # -- item 2: chunks are verified, not trusted by name ---------------------------------
 def test_bad_chunks_refused_by_analyze_then_set_aside_and_recomputed(tmp_path, small_dir,
                                                                        capsys):
+    from engagerl.sweep.store import check_chunk
+
     spec = spec_of(SMALL)
     out = _copy(small_dir, tmp_path / "o")
     files = chunk_files(out)
@@ -99,6 +99,8 @@ def test_bad_chunks_refused_by_analyze_then_set_aside_and_recomputed(tmp_path, s
 def test_no_single_bit_flip_changes_a_value_unnoticed(tmp_path, small_dir):
     """Flip 40 bits spread over a chunk file, one at a time: each is either refused or leaves
     every value as it was (e.g. a bit in the statistics that nothing reads)."""
+    from engagerl.sweep.store import check_chunk
+
     plan = Plan(spec_of(SMALL))
     good = SweepStore(small_dir).chunks()[2]
     original = check_chunk(plan, good)[1]
@@ -126,6 +128,8 @@ def test_analyze_refuses_a_chunk_outside_the_sweep(tmp_path, small_dir, capsys):
 
 # -- item 3: the manifest is checked against its identity ------------------------------
 def test_an_edited_manifest_is_refused_then_restored_on_resume(tmp_path, small_dir, capsys):
+    from engagerl.sweep.spec import identity_of
+
     out = _copy(small_dir, tmp_path / "o")
     path = out / "manifest.json"
     m = json.loads(path.read_text())
@@ -212,6 +216,13 @@ def test_a_second_sweep_into_a_busy_directory_is_refused(tmp_path, capsys):
     assert b"160/160 settings done" in stdout       # the running sweep was not disturbed
     assert notes.read_text() == "mine" and not dead.exists()
     assert temp_files(out) == [notes]
+    # a live writer's temporary file is not touched either (this process is alive)
+    import os
+
+    live = out / f".chunk-000000000-000000004-{'0' * 16}.parquet.{os.getpid()}-0badc0de.tmp"
+    live.write_bytes(b"x")
+    assert main(["sweep", str(f), "--out", str(out), "--workers", "1"]) == 0
+    assert live.exists() and "160/160 settings done (0 now" in capsys.readouterr().out
 
 
 # -- item 5: no worker outlives the sweep process --------------------------------------
