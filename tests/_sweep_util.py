@@ -134,6 +134,11 @@ def children(pid: int) -> set[int]:
     """Pids of the live descendants of `pid` (from /proc)."""
     import os
 
+    if not os.path.isdir("/proc/self"):
+        import pytest
+
+        pytest.skip("needs /proc to list processes")
+
     kids: dict[int, list[int]] = {}
     for entry in os.listdir("/proc"):
         if entry.isdigit():
