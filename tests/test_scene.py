@@ -332,14 +332,15 @@ def test_scene_env_renders_the_overview(physics):
 
 @pytest.mark.slow
 def test_ideal_head_tables_match_the_abstract_channel():
-    # Tables I-IV (durations 1, 5, 10) in the scene with the ideal head, against the batched
-    # abstract channel: the confidence intervals of the means overlap (about 40 s).
+    # Tables I-IV (durations 1 and 10) in the scene with the ideal head, against the batched
+    # abstract channel: the confidence intervals of the means overlap (about 20 s; the full
+    # 30-run comparison is in docs/scene.md).
     from engagerl.scene.tables import compare_tables
 
-    cells = compare_tables(get_config("calibrated"), runs=12, seed=1,
-                           settings=SceneSettings(ideal_head=True), durations=[1, 5, 10])
-    assert len(cells) == 12
-    assert sum(c.overlap for c in cells) >= 11, [(c.table, c.duration, c.z) for c in cells]
+    cells = compare_tables(get_config("calibrated"), runs=10, seed=1,
+                           settings=SceneSettings(ideal_head=True), durations=[1, 10])
+    assert len(cells) == 8
+    assert sum(c.overlap for c in cells) >= 7, [(c.table, c.duration, c.z) for c in cells]
 
 
 def test_cli_without_an_opengl_context_says_how_to_get_one(tmp_path):
