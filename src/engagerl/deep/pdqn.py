@@ -36,7 +36,7 @@ are soft-updated (Polyak, ``tau``) and the networks have one hidden layer by def
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
@@ -100,10 +100,6 @@ class PDQNConfig:
                 raise UsageError(f"P-DQN setting {name}={getattr(self, name)} must lie in [0, 1]")
         if self.param_noise < 0 or self.learning_starts < 0:
             raise UsageError("P-DQN settings param_noise and learning_starts must be >= 0")
-
-    @classmethod
-    def field_names(cls) -> tuple[str, ...]:
-        return tuple(f.name for f in fields(cls))
 
 
 def _mlp(n_in: int, n_out: int, hidden: int, layers: int) -> nn.Sequential:

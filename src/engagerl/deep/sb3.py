@@ -9,11 +9,10 @@ counts towards the score, as the kernel agents' do. A callback stops learning at
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
@@ -110,10 +109,6 @@ def _unit(cfg: object, names: tuple[str, ...], algo: str) -> None:
             raise UsageError(f"{algo} setting {name}={getattr(cfg, name)} must lie in [0, 1]")
 
 
-def field_names(cls: type) -> tuple[str, ...]:
-    return tuple(f.name for f in fields(cls))
-
-
 class _StopAfter(BaseCallback):
     """Calls ``on_step(info)`` after each decision; stops learning after ``steps``."""
 
@@ -153,10 +148,4 @@ def _rollout(config: PPOConfig | SACConfig) -> int:
     return config.n_steps if isinstance(config, PPOConfig) else 1
 
 
-def greedy_flat(model: BaseAlgorithm, obs: np.ndarray) -> np.ndarray:
-    """The deterministic flat action of a trained model at ``obs``."""
-    action, _ = model.predict(obs, deterministic=True)
-    return np.asarray(action)
-
-
-__all__ = ["PPOConfig", "SACConfig", "field_names", "greedy_flat", "train_online"]
+__all__ = ["PPOConfig", "SACConfig", "train_online"]
