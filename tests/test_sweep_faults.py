@@ -574,3 +574,27 @@ def test_pyarrow_floor_and_dask_security_note():
     prose = " ".join(docs.split())
     assert "runs whatever code any client that reaches it sends, without authentication" in prose
     assert "use TLS with client certificates" in prose
+
+
+# -- item 6: an interrupt stops at once but keeps the results that have already arrived ----
+def test_an_interrupt_keeps_the_results_that_already_arrived(tmp_path):
+    from engagerl.sweep.executors import LocalExecutor
+
+    spec = spec_of(LONG)
+    out = tmp_path / "o"
+    ex = LocalExecutor(2)
+
+    def wait_then_interrupt(unit, res, path):
+        time.sleep(3.0)  # the other chunks in flight finish meanwhile
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt) as err:
+        run_sweep(spec, out, executor=ex, progress=False, on_chunk=wait_then_interrupt)
+    report = err.value.sweep_report
+    kept = chunk_files(out)
+    assert len(kept) == report.new_chunks >= 2  # the first, and those drained on the interrupt
+    assert report.done_settings == 4 * len(kept) and not temp_files(out)
+    e, _ = reference(spec)
+    df = results(out)
+    np.testing.assert_array_equal(np.stack(df["engagement_runs"].to_numpy()),
+                                  e[df["setting"].to_numpy()])

@@ -188,9 +188,11 @@ def _run_locked(plan: Plan, out: Path, executor: Executor, size: int, progress: 
         counts["steps"] += unit.n_settings * steps_per_setting
         return path
 
+    # Hold the executor's generator: were it dropped by the unwinding of an interrupt, its
+    # clean-up would run (and forget the finished results) before they are drained below.
+    results = executor.run(plan.unit(a, b) for a, b in todo)
     try:
-        units = (plan.unit(a, b) for a, b in todo)
-        for unit, res in executor.run(units):
+        for unit, res in results:
             path = write(unit, res)
             engine_seconds += res.seconds
             elapsed = time.perf_counter() - t0
@@ -210,4 +212,7 @@ def _run_locked(plan: Plan, out: Path, executor: Executor, size: int, progress: 
         raise
     finally:
         bar.close()
+        close = getattr(results, "close", None)  # a generator: run its clean-up now
+        if close is not None:
+            close()
     return report()
