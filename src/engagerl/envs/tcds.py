@@ -127,7 +127,7 @@ class TCDSEnv(gym.Env[np.ndarray, tuple[int, np.ndarray]]):
         truncated = self._t >= self._a_star.size
         return TCDS_FEATURES.copy(), float(r), False, truncated, self._info()
 
-    def render(self) -> np.ndarray | None:  # type: ignore[override]
+    def render(self) -> np.ndarray | None:
         """With ``render_mode="rgb_array"``: a plot of the episode so far (engagement, and
         the chosen action and parameter against the optimal ones) as an RGB array."""
         if self.render_mode is None:
