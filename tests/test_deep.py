@@ -20,7 +20,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env  # n
 import engagerl.envs  # noqa: E402,F401  (registers engagerl/TCDS-v0)
 from engagerl.deep import DEEP_AGENTS, run_online  # noqa: E402
 from engagerl.deep.online import agent_config, make_task_env  # noqa: E402
-from engagerl.deep.pdqn import PDQNConfig, QNetwork, to_param, train_online  # noqa: E402
+from engagerl.deep.pdqn import PDQN, PDQNConfig, QNetwork, to_param, train_online  # noqa: E402
 from engagerl.engine import drive  # noqa: E402
 from engagerl.envs.headpose import HeadposeEnv  # noqa: E402
 from engagerl.envs.tcds import TCDSEnv  # noqa: E402
@@ -154,6 +154,61 @@ def test_pdqn_finds_the_known_best_action_and_parameter(multi_pass, steps, tol):
     assert k == 1
     assert to_param(params[1], 0.0, 10.0) == pytest.approx(7.0, abs=tol)
     assert rewards[-100:].mean() > 0.8  # near the optimum 1 while still exploring (eps 0.05)
+
+
+class TwoStepTask(gym.Env):
+    """State A: action 0 ends the episode with r = 0.5; action 1 gives r = 0 and leads to state
+    B, where action 0 ends it with r = 1 - ((theta - 7) / 5)^2 and action 1 with r = -1. With
+    discount gamma, Q(B, 0) = 1 at theta = 7 and Q(A, 1) = gamma max_k Q(B, k) = gamma, so
+    action 1 is best in A when gamma > 0.5 and action 0 when gamma < 0.5: the answer depends
+    on the bootstrapped target (its max and its gamma), and the values on the terminal mask
+    (without it Q(B, 0) would be 1 / (1 - gamma))."""
+
+    def __init__(self):
+        self.action_space = gym.spaces.Tuple((gym.spaces.Discrete(2),
+                                              gym.spaces.Box(0.0, 10.0, (1,), np.float32)))
+        self.observation_space = gym.spaces.Box(0.0, 1.0, (2,), np.float32)
+        self._in_b = False
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self._in_b = False
+        return np.array([1, 0], np.float32), {}
+
+    def step(self, action):
+        k, theta = action
+        if self._in_b:
+            r = 1.0 - ((float(theta[0]) - 7.0) / 5.0) ** 2 if k == 0 else -1.0
+            return np.array([0, 1], np.float32), r, True, False, {}
+        if k == 0:
+            return np.array([1, 0], np.float32), 0.5, True, False, {}
+        self._in_b = True
+        return np.array([0, 1], np.float32), 0.0, False, False, {}
+
+
+@pytest.mark.parametrize("gamma, best_in_a", [(0.9, 1), (0.2, 0)])
+def test_pdqn_bootstraps_through_the_next_state(gamma, best_in_a):
+    # epsilon_end 0.3: state B keeps being visited when A's best action ends the episode
+    cfg = PDQNConfig(gamma=gamma, epsilon_steps=300, epsilon_end=0.3, learning_starts=32,
+                     learning_rate_actor=1e-3)
+    agent, _ = train_online(TwoStepTask(), cfg, steps=1000, seed=0)
+    a, b = np.array([1, 0], np.float32), np.array([0, 1], np.float32)
+    assert agent.greedy(a)[0] == best_in_a
+    k_b, params_b = agent.greedy(b)
+    assert k_b == 0 and to_param(params_b[0], 0.0, 10.0) == pytest.approx(7.0, abs=1.0)
+    with torch.no_grad():
+        q = {name: agent.q(torch.from_numpy(s)[None], agent.actor(torch.from_numpy(s)[None]))[0]
+             for name, s in (("a", a), ("b", b))}
+    assert float(q["b"][0]) == pytest.approx(1.0, abs=0.25)
+    assert float(q["a"][1]) == pytest.approx(gamma, abs=0.25)
+    assert float(q["a"][0]) == pytest.approx(0.5, abs=0.25)
+
+
+def test_pdqn_epsilon_decays_linearly_then_stays():
+    agent = PDQN(1, 3, PDQNConfig(epsilon_start=1.0, epsilon_end=0.1, epsilon_steps=100), 0)
+    for steps, eps in ((0, 1.0), (50, 0.55), (100, 0.1), (10_000, 0.1)):
+        agent.steps = steps
+        assert agent.epsilon() == pytest.approx(eps)
 
 
 def test_mp_dqn_pass_k_sees_only_parameter_k():
