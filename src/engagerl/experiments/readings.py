@@ -196,27 +196,35 @@ def render(results: Sequence[ReadingResult], budget: Budget, *, seed: int, comma
     return "\n".join(lines)
 
 
-def tradeoff_figure(results: Sequence[ReadingResult], path: Path, dpi: int = 110) -> Path:
-    """Table III against Table IV (held-out median means inside the IQR), one point each."""
+def tradeoff_figure(rows: Sequence[Mapping[str, Any]], path: Path, dpi: int = 110) -> Path:
+    """Table III against Table IV (held-out median means inside the IQR), one point per
+    reading (readings that land on the same point share it); ``rows``: :meth:`ReadingResult.
+    row` dictionaries, or the rows of ``readings.csv``."""
     import matplotlib
 
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.5, 5))
-    for r in results:
-        row = r.row()
-        x, y = row["heldout_median_III"], row["heldout_median_IV"]
+    points: dict[tuple[float, float], list[int]] = {}
+    key = []
+    for i, row in enumerate(rows, start=1):
+        xy = (float(row["heldout_median_III"]), float(row["heldout_median_IV"]))
+        points.setdefault(xy, []).append(i)
+        key.append(f"{i}  {row['reading']} ({float(row['heldout_median_hits']):g}/40)")
+    fig, ax = plt.subplots(figsize=(8.5, 5))
+    for k, ((x, y), ids) in enumerate(sorted(points.items())):
         ax.plot(x, y, "o", color="#1f4e79")
-        ax.annotate(f"{r.reading.name} ({row['heldout_median_hits']:g}/40)", (x, y),
-                    textcoords="offset points", xytext=(5, 4), fontsize=8)
+        ax.annotate(",".join(map(str, ids)), (x, y), textcoords="offset points",
+                    xytext=(4, 5 + 12 * (k % 2)), fontsize=8)  # neighbours: one up, one down
+    ax.text(1.03, 1.0, "held-out median of\nall 40 means in IQR:\n\n" + "\n".join(key),
+            transform=ax.transAxes, va="top", fontsize=8)
     ax.axhline(7, color="#b2182b", ls=":", lw=0.9, label="goal: Table IV >= 7")
     ax.set_xlim(-0.5, 10.5)
     ax.set_ylim(-0.5, 10.5)
     ax.set_xlabel("Table III means inside the paper's IQR (held-out median, of 10)")
     ax.set_ylabel("Table IV means inside the paper's IQR (held-out median, of 10)")
     ax.set_title("Readings of III.B: the Table III / Table IV trade-off")
-    ax.legend(loc="upper right", fontsize=8)
+    ax.legend(loc="upper left", fontsize=8)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=dpi, bbox_inches="tight")
     plt.close(fig)
@@ -232,5 +240,5 @@ def write_readings(results: Sequence[ReadingResult], budget: Budget, directory: 
     md_path = directory / "readings.md"
     with atomic_open(md_path) as fh:
         fh.write(render(results, budget, seed=seed, command=command))
-    fig = tradeoff_figure(results, directory / "tradeoff_table3_table4.png")
+    fig = tradeoff_figure(rows, directory / "tradeoff_table3_table4.png")
     return {"csv": csv_path, "md": md_path, "figure": fig}
