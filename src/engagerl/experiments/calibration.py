@@ -4,8 +4,10 @@
 (person, estimator, agent, protocol; :data:`SEARCH_SPACE`), then an evolutionary refinement of the
 best candidates with more runs. Every candidate is scored by :func:`~engagerl.experiments.tables.
 score_means` on the means of the 40 table cells (Tables I-IV x durations 1..10): how many lie inside
-the paper's interquartile range, and a smooth loss outside it. The seeds of the search are not the
-seed the reproduction reports with, so the reported score is measured on runs the fit never saw.
+the paper's interquartile range, and a smooth loss outside it. Those cells (and the claims below)
+are the fit's targets: a reproduction scored on them is scored on what was fitted, whatever its
+seed. The seeds of the search are not the reproduction's, so only its random streams are new
+(``engagerl reproduce --seeds`` shows how much of a score is the seed).
 
 The paper's claims about the head-pose experiments (C4-C8, and C9h: claim C9 read on the step
 changes of Fig. 3; :mod:`~engagerl.experiments.claims`) are checked on every candidate too: a
