@@ -365,6 +365,18 @@ def test_session_log_replays_to_its_own_trace(api, state_dir, tmp_path):
         assert [float(t[col]) for t in trace] == [float(x[col]) for x in logged], col
 
 
+def test_one_server_per_state_dir(state_dir):
+    from engagerl.errors import UsageError
+
+    store = SessionStore(state_dir).open()
+    try:
+        with pytest.raises(UsageError, match="--state-dir .* is in use by pid"):
+            SessionStore(state_dir).open()
+    finally:
+        store.close()
+    SessionStore(state_dir).open().close()  # free again once the first has stopped
+
+
 def test_edited_log_is_refused(state_dir):
     from engagerl.errors import UsageError
 
