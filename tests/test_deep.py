@@ -3,6 +3,8 @@ on a task whose answer is known, and the online scoring API. Skipped without the
 
 from __future__ import annotations
 
+import json
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -18,7 +20,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env  # n
 import engagerl.envs  # noqa: E402,F401  (registers engagerl/TCDS-v0)
 from engagerl.deep import DEEP_AGENTS, run_online  # noqa: E402
 from engagerl.deep.online import agent_config, make_task_env  # noqa: E402
-from engagerl.deep.pdqn import PDQNConfig, QNetwork, to_param, train_online  # noqa: E402
+from engagerl.deep.pdqn import PDQN, PDQNConfig, QNetwork, to_param, train_online  # noqa: E402
 from engagerl.engine import drive  # noqa: E402
 from engagerl.envs.headpose import HeadposeEnv  # noqa: E402
 from engagerl.envs.tcds import TCDSEnv  # noqa: E402
@@ -154,6 +156,61 @@ def test_pdqn_finds_the_known_best_action_and_parameter(multi_pass, steps, tol):
     assert rewards[-100:].mean() > 0.8  # near the optimum 1 while still exploring (eps 0.05)
 
 
+class TwoStepTask(gym.Env):
+    """State A: action 0 ends the episode with r = 0.5; action 1 gives r = 0 and leads to state
+    B, where action 0 ends it with r = 1 - ((theta - 7) / 5)^2 and action 1 with r = -1. With
+    discount gamma, Q(B, 0) = 1 at theta = 7 and Q(A, 1) = gamma max_k Q(B, k) = gamma, so
+    action 1 is best in A when gamma > 0.5 and action 0 when gamma < 0.5: the answer depends
+    on the bootstrapped target (its max and its gamma), and the values on the terminal mask
+    (without it Q(B, 0) would be 1 / (1 - gamma))."""
+
+    def __init__(self):
+        self.action_space = gym.spaces.Tuple((gym.spaces.Discrete(2),
+                                              gym.spaces.Box(0.0, 10.0, (1,), np.float32)))
+        self.observation_space = gym.spaces.Box(0.0, 1.0, (2,), np.float32)
+        self._in_b = False
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self._in_b = False
+        return np.array([1, 0], np.float32), {}
+
+    def step(self, action):
+        k, theta = action
+        if self._in_b:
+            r = 1.0 - ((float(theta[0]) - 7.0) / 5.0) ** 2 if k == 0 else -1.0
+            return np.array([0, 1], np.float32), r, True, False, {}
+        if k == 0:
+            return np.array([1, 0], np.float32), 0.5, True, False, {}
+        self._in_b = True
+        return np.array([0, 1], np.float32), 0.0, False, False, {}
+
+
+@pytest.mark.parametrize("gamma, best_in_a", [(0.9, 1), (0.2, 0)])
+def test_pdqn_bootstraps_through_the_next_state(gamma, best_in_a):
+    # epsilon_end 0.3: state B keeps being visited when A's best action ends the episode
+    cfg = PDQNConfig(gamma=gamma, epsilon_steps=300, epsilon_end=0.3, learning_starts=32,
+                     learning_rate_actor=1e-3)
+    agent, _ = train_online(TwoStepTask(), cfg, steps=1000, seed=0)
+    a, b = np.array([1, 0], np.float32), np.array([0, 1], np.float32)
+    assert agent.greedy(a)[0] == best_in_a
+    k_b, params_b = agent.greedy(b)
+    assert k_b == 0 and to_param(params_b[0], 0.0, 10.0) == pytest.approx(7.0, abs=1.0)
+    with torch.no_grad():
+        q = {name: agent.q(torch.from_numpy(s)[None], agent.actor(torch.from_numpy(s)[None]))[0]
+             for name, s in (("a", a), ("b", b))}
+    assert float(q["b"][0]) == pytest.approx(1.0, abs=0.25)
+    assert float(q["a"][1]) == pytest.approx(gamma, abs=0.25)
+    assert float(q["a"][0]) == pytest.approx(0.5, abs=0.25)
+
+
+def test_pdqn_epsilon_decays_linearly_then_stays():
+    agent = PDQN(1, 3, PDQNConfig(epsilon_start=1.0, epsilon_end=0.1, epsilon_steps=100), 0)
+    for steps, eps in ((0, 1.0), (50, 0.55), (100, 0.1), (10_000, 0.1)):
+        agent.steps = steps
+        assert agent.epsilon() == pytest.approx(eps)
+
+
 def test_mp_dqn_pass_k_sees_only_parameter_k():
     torch.manual_seed(0)
     s = torch.ones(4, 5)
@@ -216,3 +273,65 @@ def test_run_online_head_pose_task_records_true_engagement():
 def test_run_online_bad_input_is_one_clear_error(call, message):
     with pytest.raises(UsageError, match=message):
         call()
+
+
+# -- the tuning command -----------------------------------------------------------------------
+def test_tune_writes_table_and_best_and_resumes(tmp_path, monkeypatch, capsys):
+    from engagerl.deep import tune
+
+    grid = [{"learning_rate_q": 1e-3}, {"learning_rate_q": 3e-3}]
+    monkeypatch.setitem(tune.GRIDS, "pdqn", grid)
+    argv = ["--agents", "pdqn", "--runs", "2", "--steps", "30", "--out", str(tmp_path),
+            "--no-progress"]
+    assert tune.main(argv) == 0
+    rows = tune.read_rows(tmp_path / "tuning.csv")
+    assert [json.loads(r["setting"]) for r in rows] == grid
+    best = json.loads((tmp_path / "best.json").read_text())["best"]["pdqn"]
+    scores = [float(r["mean_engagement"]) for r in rows]
+    assert best["mean_engagement"] == max(scores)
+    assert best["setting"] == grid[int(np.argmax(scores))]
+    # a setting's score is the mean over its runs of run_online's per-run means
+    e = run_online("pdqn", {}, steps=30, runs=2, seed=tune.TUNING_SEED,
+                   budget={"preset": "default", "params": grid[0]})
+    assert scores[0] == pytest.approx(e.mean(axis=1).mean(), abs=1e-12)
+    mtime = (tmp_path / "tuning.csv").stat().st_mtime_ns
+    assert tune.main(argv) == 0  # resumed: nothing left to run, the table is kept
+    assert len(tune.read_rows(tmp_path / "tuning.csv")) == 2
+    assert (tmp_path / "tuning.csv").stat().st_mtime_ns == mtime
+    capsys.readouterr()
+    assert tune.main(["--agents", "dqn", "--out", str(tmp_path)]) == 2
+    assert capsys.readouterr().err.strip().count("\n") == 0  # one line
+
+
+# -- learning on the TCDS task (slow) ---------------------------------------------------------
+BROAD = {"blocks": 1, "block_length": 2000, "width": 40.0}
+"""One block of the TCDS task with a re-engagement width of 40 instead of 10: the optimum
+(object 6, parameter -50) is a broad target, which each agent should find and hold."""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("agent", DEEP_AGENTS)
+def test_each_agent_finds_and_holds_a_broad_tcds_optimum(agent):
+    """Tuned presets, seed 1: the last 400 decisions' engagement was 9.91 (PPO), 9.94 (SAC),
+    9.66 (MP-DQN) when written; a random policy stays near 0.3."""
+    e = run_online(agent, BROAD, steps=2000, runs=1, seed=1)
+    assert e[0, -400:].mean() > 8.0
+
+
+def test_tuned_preset_is_the_recorded_choice():
+    """The shipped ``tuned`` settings are those the recorded tuning chose, and that choice is
+    the best row of the recorded table within the current grid."""
+    from pathlib import Path
+
+    from engagerl.deep import PRESETS, tune
+
+    folder = Path(tune.__file__).parent / "tuning"
+    record = json.loads((folder / "best.json").read_text())
+    assert record["seed"] == tune.TUNING_SEED and record["steps"] == 5000
+    rows = tune.read_rows(folder / "tuning.csv")
+    grid = {(a, json.dumps(s, sort_keys=True)) for a in tune.GRIDS for s in tune.GRIDS[a]}
+    current = [r for r in rows if (r["agent"], r["setting"]) in grid]
+    assert len(current) == sum(len(g) for g in tune.GRIDS.values())  # the whole grid ran
+    assert tune.best_settings(current) == record["best"]
+    for agent in DEEP_AGENTS:
+        assert PRESETS["tuned"][agent] == record["best"][agent]["setting"]

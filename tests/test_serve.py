@@ -261,7 +261,7 @@ def test_token_and_host_checks(state_dir):
         close_client(store, client)
 
 
-@pytest.mark.parametrize("snapshot_every", [0, 7, 1000])
+@pytest.mark.parametrize("snapshot_every", [0, 1, 7, 1000])
 def test_restart_continues_exactly(state_dir, snapshot_every):
     """Close the store (as a restart does) mid-session, reopen: the same decisions as one
     uninterrupted agent, whether the restart reads a snapshot, the log after it, or both."""
@@ -363,6 +363,18 @@ def test_session_log_replays_to_its_own_trace(api, state_dir, tmp_path):
     assert len(trace) == len(logged) == 41
     for col in ("beta", "sigma", "meta"):
         assert [float(t[col]) for t in trace] == [float(x[col]) for x in logged], col
+
+
+def test_one_server_per_state_dir(state_dir):
+    from engagerl.errors import UsageError
+
+    store = SessionStore(state_dir).open()
+    try:
+        with pytest.raises(UsageError, match="--state-dir .* is in use by pid"):
+            SessionStore(state_dir).open()
+    finally:
+        store.close()
+    SessionStore(state_dir).open().close()  # free again once the first has stopped
 
 
 def test_edited_log_is_refused(state_dir):

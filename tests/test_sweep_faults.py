@@ -33,8 +33,6 @@ from engagerl.cli import main
 from engagerl.errors import UsageError
 from engagerl.io import DirLock
 from engagerl.sweep import Plan, SweepStore, run_sweep
-from engagerl.sweep.spec import identity_of
-from engagerl.sweep.store import check_chunk
 
 
 @pytest.fixture(scope="module")
@@ -60,6 +58,8 @@ def _one_line_error(capsys, code: int = 2) -> str:
 # -- item 2: chunks are verified, not trusted by name ---------------------------------
 def test_bad_chunks_refused_by_analyze_then_set_aside_and_recomputed(tmp_path, small_dir,
                                                                        capsys):
+    from engagerl.sweep.store import check_chunk
+
     spec = spec_of(SMALL)
     out = _copy(small_dir, tmp_path / "o")
     files = chunk_files(out)
@@ -99,6 +99,8 @@ def test_bad_chunks_refused_by_analyze_then_set_aside_and_recomputed(tmp_path, s
 def test_no_single_bit_flip_changes_a_value_unnoticed(tmp_path, small_dir):
     """Flip 40 bits spread over a chunk file, one at a time: each is either refused or leaves
     every value as it was (e.g. a bit in the statistics that nothing reads)."""
+    from engagerl.sweep.store import check_chunk
+
     plan = Plan(spec_of(SMALL))
     good = SweepStore(small_dir).chunks()[2]
     original = check_chunk(plan, good)[1]
@@ -126,6 +128,8 @@ def test_analyze_refuses_a_chunk_outside_the_sweep(tmp_path, small_dir, capsys):
 
 # -- item 3: the manifest is checked against its identity ------------------------------
 def test_an_edited_manifest_is_refused_then_restored_on_resume(tmp_path, small_dir, capsys):
+    from engagerl.sweep.spec import identity_of
+
     out = _copy(small_dir, tmp_path / "o")
     path = out / "manifest.json"
     m = json.loads(path.read_text())
@@ -212,6 +216,13 @@ def test_a_second_sweep_into_a_busy_directory_is_refused(tmp_path, capsys):
     assert b"160/160 settings done" in stdout       # the running sweep was not disturbed
     assert notes.read_text() == "mine" and not dead.exists()
     assert temp_files(out) == [notes]
+    # a live writer's temporary file is not touched either (this process is alive)
+    import os
+
+    live = out / f".chunk-000000000-000000004-{'0' * 16}.parquet.{os.getpid()}-0badc0de.tmp"
+    live.write_bytes(b"x")
+    assert main(["sweep", str(f), "--out", str(out), "--workers", "1"]) == 0
+    assert live.exists() and "160/160 settings done (0 now" in capsys.readouterr().out
 
 
 # -- item 5: no worker outlives the sweep process --------------------------------------
@@ -563,3 +574,27 @@ def test_pyarrow_floor_and_dask_security_note():
     prose = " ".join(docs.split())
     assert "runs whatever code any client that reaches it sends, without authentication" in prose
     assert "use TLS with client certificates" in prose
+
+
+# -- item 6: an interrupt stops at once but keeps the results that have already arrived ----
+def test_an_interrupt_keeps_the_results_that_already_arrived(tmp_path):
+    from engagerl.sweep.executors import LocalExecutor
+
+    spec = spec_of(LONG)
+    out = tmp_path / "o"
+    ex = LocalExecutor(2)
+
+    def wait_then_interrupt(unit, res, path):
+        time.sleep(3.0)  # the other chunks in flight finish meanwhile
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt) as err:
+        run_sweep(spec, out, executor=ex, progress=False, on_chunk=wait_then_interrupt)
+    report = err.value.sweep_report
+    kept = chunk_files(out)
+    assert len(kept) == report.new_chunks >= 2  # the first, and those drained on the interrupt
+    assert report.done_settings == 4 * len(kept) and not temp_files(out)
+    e, _ = reference(spec)
+    df = results(out)
+    np.testing.assert_array_equal(np.stack(df["engagement_runs"].to_numpy()),
+                                  e[df["setting"].to_numpy()])
