@@ -14,6 +14,13 @@ threads turn those into cache-line traffic between cores. So the loop takes its 
 once per run, keeps scalars in locals, and calls only scalar helpers (the equations, as
 small pure functions in :mod:`engagerl.task`, :mod:`engagerl.rng` and below).
 
+The step is four named phases, each inlined into the loop (:func:`observe`,
+:func:`meta_learn`, :func:`learn`, and the decision: :func:`state_outputs`,
+:func:`softmax_weights` or :func:`select_baseline`, :func:`exploration_width`,
+:func:`choose_param`); :func:`run_agent` runs them for batched runs, replays and the
+online agent alike, told which by one :class:`Mode` record. :mod:`engagerl.lockstep` runs
+the same phases for a block of runs at once, vectorised across the runs.
+
 Every run draws from its own counter-based streams (:mod:`engagerl.rng`), so its result is
 the same alone or in a batch of any size, on any number of threads.
 """
