@@ -50,6 +50,7 @@ def memory_table(R: int) -> str:
 def compare_table(models: list[str], sizes: list[int], repeats: int, jax_ok: bool) -> str:
     """Best-of-`repeats` agent-steps/s per path, the paths alternated within each repeat."""
     from engagerl import lockstep
+    from engagerl.bench import best_preset
     from engagerl.engine import TCDS_FEATURES, AgentOptions, option_vector, simulate
     from engagerl.models import get_model, preset_params
     from engagerl.task import TaskConfig
@@ -69,7 +70,7 @@ def compare_table(models: list[str], sizes: list[int], repeats: int, jax_ok: boo
         for dt in ("float32", "float64"):
             jaxes[dt] = make_meta(preset_params("meta", "tcds-best"), task, TCDS_FEATURES, dt)
     for m in models:
-        p = preset_params(m, "tcds-best")
+        p = preset_params(m, best_preset(m))
         paths = ["scalar"]
         if lockstep.supports(option_vector(get_model(m), task, AgentOptions())):
             paths.append("lockstep")
