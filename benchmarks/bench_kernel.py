@@ -50,9 +50,8 @@ def memory_table(R: int) -> str:
 def compare_table(models: list[str], sizes: list[int], repeats: int, jax_ok: bool) -> str:
     """Best-of-`repeats` agent-steps/s per path, the paths alternated within each repeat."""
     from engagerl import lockstep
-    from engagerl.bench import best_preset
     from engagerl.engine import TCDS_FEATURES, AgentOptions, option_vector, simulate
-    from engagerl.models import get_model, preset_params
+    from engagerl.models import best_preset, get_model, preset_params
     from engagerl.task import TaskConfig
 
     task = TaskConfig()
