@@ -14,12 +14,9 @@ threads turn those into cache-line traffic between cores. So the loop takes its 
 once per run, keeps scalars in locals, and calls only scalar helpers (the equations, as
 small pure functions in :mod:`engagerl.task`, :mod:`engagerl.rng` and below).
 
-The step is four named phases, each inlined into the loop (:func:`observe`,
-:func:`meta_learn`, :func:`learn`, and the decision: :func:`state_outputs`,
-:func:`softmax_weights` or :func:`select_baseline`, :func:`exploration_width`,
-:func:`choose_param`); :func:`run_agent` runs them for batched runs, replays and the
-online agent alike, told which by one :class:`Mode` record. :mod:`engagerl.lockstep` runs
-the same phases for a block of runs at once, vectorised across the runs.
+One :class:`Mode` record tells :func:`run_agent` whether it runs a batch, a replay or the
+online agent. :mod:`engagerl.lockstep` computes a block of runs at once, vectorised across
+the runs, for the models it covers.
 
 Every run draws from its own counter-based streams (:mod:`engagerl.rng`), so its result is
 the same alone or in a batch of any size, on any number of threads.
@@ -456,17 +453,12 @@ def select_baseline(vec, o_q, o_w, o_arm, A, rule, eps_scale, eps_min, ucb_c, ts
 
 
 # ---------------------------------------------------------------------------------------
-# The step, in named phases.
-#
-# Each phase is a small function the compiler inlines into the loop (so the loop stays one
-# function over flat arrays, as explained at the top). A phase takes the records below
-# (options, parameters, task constants: plain tuples of scalars, free to pass) and the
-# learned scalars it reads, and returns those it changes.
+# The loop.
 class Mode(NamedTuple):
     """How a call of :func:`run_agent` is driven (one record instead of positional flags)."""
 
     init: bool
-    """first take the initial decision (phase 4 alone), as at the start of a run"""
+    """first take the initial decision alone, as at the start of a run"""
     draw: bool
     """decisions drawn from the agent's stream; otherwise the recorded ones"""
     task_reward: bool
@@ -486,390 +478,88 @@ def online_mode(init: bool) -> Mode:
     return Mode(init=bool(init), draw=True, task_reward=False, same_state=False)
 
 
-class Rules(NamedTuple):
-    """The model's rules and the learners it runs, read once from the option vector."""
 
-    values: int
-    beta: int
-    sigma: int
-    select: int
-    kalman: bool
-    cacla: bool
-    continuous: bool
-    headpose: bool
-    need_s2q: bool
-    need_m1: bool
-    need_m2: bool
-    need_arms: bool
-    sigma_trend: bool
-
-
-@numba.njit(cache=True, inline="always")
-def rules_of(opts):
-    """The option vector (O_* entries) as a :class:`Rules` record."""
-    return Rules(opts[O_VALUES], opts[O_BETA], opts[O_SIGMA], opts[O_SELECT],
-                 opts[O_KALMAN] != 0, opts[O_CACLA] != 0, opts[O_CONTINUOUS] != 0,
-                 opts[O_HEADPOSE] != 0, opts[O_NEED_S2Q] != 0, opts[O_NEED_M1] != 0,
-                 opts[O_NEED_M2] != 0, opts[O_NEED_ARMS] != 0, opts[O_SIGMA_TREND] != 0)
-
-
-class Task(NamedTuple):
-    """The task's constants the step reads (from the task vector, docs/model.md#task)."""
-
-    eta1: float
-    eta2: float
-    width: float
-    e_min: float
-    e_max: float
-    lam: float
-    pmin: float
-    pmax: float
-    step: float
-    n_grid: int
-    sigma_max: float
-    x_sat: float
-
-
-@numba.njit(cache=True, inline="always")
-def task_of(tv):
-    """The task vector as a :class:`Task` record."""
-    pmin = tv[T_PMIN]
-    pmax = tv[T_PMAX]
-    step = tv[T_STEP]
-    sigma_max = SIGMA_MAX_FRACTION * (pmax - pmin)
-    return Task(tv[T_ETA1], tv[T_ETA2], tv[T_WIDTH], tv[T_EMIN], tv[T_EMAX], tv[T_LAM], pmin,
-                pmax, step, int(math.floor((pmax - pmin) / step + 0.5)) + 1, sigma_max,
-                saturation_point(sigma_max))
-
-
-# -- phase 1: the task answers decision (a, theta) ------------------------------------------
-@numba.njit(cache=True, inline="always")
-def observe(rl, tk, vec, o_h, a_star, mu_star, hrng, tvl, rec_r, task_reward, t, a, theta,
-            j_theta, e, e_hat, mu_tab):
-    """Engagement and reward after decision (a, theta) at step t: (e, e_hat, r, mu_tab).
-
-    From the task (docs/model.md#task) or, with ``task_reward`` false, the recorded reward.
-    """
-    if not task_reward:
-        return e, e_hat, rec_r[t + 1], mu_tab
-    a_opt = a_star[t]
-    mu_opt = mu_star[t]
-    if rl.continuous:
-        h = reengagement(theta, mu_opt, tk.width)
-    else:  # theta is grid point j_theta: H from a table rebuilt when mu* moves
-        if mu_opt != mu_tab:
-            for j in range(tk.n_grid):
-                vec[o_h + j] = reengagement(tk.pmin + j * tk.step, mu_opt, tk.width)
-            mu_tab = mu_opt
-        h = vec[o_h + j_theta]
-    e_new = engagement_step(e, a == a_opt, h, tk.eta1, tk.eta2, tk.e_min, tk.e_max)
-    if rl.headpose:
-        e_hat, r = headpose_respond(hrng, tvl, a, theta, a_opt, mu_opt, e_hat)
-    else:
-        r = reward(e_new, e, tk.lam, tk.e_min, tk.e_max)
-        e_hat = e_new
-    return e_new, e_hat, r, mu_tab
-
-
-# -- phase 2: meta-learning: reward running averages and meta-parameters (Eq. 7) ------------
-@numba.njit(cache=True, inline="always")
-def meta_learn(rl, tau1, tau2, mu, r, r_short, r_long, r_hat, m1, m2):
-    """Eq. 7 of the seed paper: (r_short, r_long, r_hat, m1, m2) after reward r."""
-    if rl.need_m1 or rl.need_m2:
-        r_short += (r - r_short) / tau1
-    if rl.need_m1:
-        r_long += (r_short - r_long) / tau2
-        m1 += mu * (r_short - r_long)
-    if rl.need_m2:
-        r_hat += (r - r_hat) / tau2
-        m2 += mu * (r_short - r_hat)
-    return r_short, r_long, r_hat, m1, m2
-
-
-@numba.njit(cache=True, inline="always")
-def update_arms(vec, o_arm, o_buf, A, select_rule, win, d_arm, arm_t, a, r):
-    """The bandit baselines' arm statistics N_j, S_j, Q_j after (a, r) (docs/baselines.md)."""
-    if select_rule == SEL_SWUCB:  # the last `win` (a, r): drop the oldest
-        slot = arm_t % win
-        if arm_t >= win:
-            a_old = int(vec[o_buf + slot])
-            r_old = vec[o_buf + win + slot]
-            vec[o_arm + a_old] -= 1.0
-            vec[o_arm + A + a_old] -= r_old
-            vec[o_arm + 2 * A + a_old] -= r_old * r_old
-        vec[o_buf + slot] = a
-        vec[o_buf + win + slot] = r
-    else:  # discounted: every arm's statistics decay by the discount
-        for j in range(3 * A):
-            vec[o_arm + j] *= d_arm
-    vec[o_arm + a] += 1.0
-    vec[o_arm + A + a] += r
-    vec[o_arm + 2 * A + a] += r * r
-    return arm_t + 1
-
-
-# -- phase 3: learn: KTD-Q, Q-learning (Eq. 1-2), critic (Eq. 5), actor (Eq. 6) --------------
-@numba.njit(cache=True, inline="always")
-def learn(rl, gamma, alpha_q, alpha_c, alpha_a, kappa, var_obs, W, vec, off, A, s_idx, s_val,
-          n_idx, n_val, same_state, a, r, theta, v_now):
-    """Every learner's update from (s, a, r, s'): returns (delta, delta_Q)."""
-    o_q, o_act, o_s2q, o_kv, o_P, o_L, o_Y = off[0], off[1], off[3], off[4], off[5], off[6], off[7]
-    if rl.kalman:
-        ktd_update(vec, o_kv, o_P, o_L, o_Y, A, a, r, gamma, kappa, var_obs)
-    if same_state:  # s' = s = the decision's state: its outputs are in vec already
-        qmax = -np.inf
-        for j in range(A):
-            qmax = max(qmax, vec[o_q + j])
-        q_sa = vec[o_q + a]
-        act_a = vec[o_act + a]
-        v_s = v_now
-        v_n = v_now
-    else:
-        qmax = -np.inf
-        for j in range(A):
-            q = 0.0
-            for k in range(n_idx.shape[0]):
-                q += n_val[k] * W[j, n_idx[k]]
-            qmax = max(qmax, q)
-        q_sa = 0.0
-        v_s = 0.0
-        v_n = 0.0
-        act_a = 0.0
-        for k in range(s_idx.shape[0]):
-            q_sa += s_val[k] * W[a, s_idx[k]]
-            v_s += s_val[k] * W[2 * A, s_idx[k]]
-            act_a += s_val[k] * W[A + a, s_idx[k]]
-        for k in range(n_idx.shape[0]):
-            v_n += n_val[k] * W[2 * A, n_idx[k]]
-    dq = r + gamma * qmax - q_sa
-    if rl.need_s2q:
-        vec[o_s2q + a] = (1.0 - alpha_q) * vec[o_s2q + a] + alpha_q * dq * dq
-    # The critic and the actor both learn from the critic's delta.
-    delta = r + gamma * v_n - v_s
-    err = theta - act_a
-    step_a = alpha_a * delta * err
-    if rl.cacla:
-        step_a = alpha_a * err if delta > 0.0 else 0.0
-    for k in range(s_idx.shape[0]):
-        f = s_idx[k]
-        W[a, f] += alpha_q * dq * s_val[k]
-        W[2 * A, f] += alpha_c * delta * s_val[k]
-        W[A + a, f] += step_a * s_val[k]
-    return delta, dq
-
-
-# -- phase 4: decide: outputs in the new state, beta, action, sigma, parameter ---------------
-@numba.njit(cache=True, inline="always")
-def state_outputs(W, vec, o_q, o_act, A, n_idx, n_val, j_lo, j_hi):
-    """Q and ACT of actions j_lo..j_hi - 1 into vec, and V, in the state n (linear learners)."""
-    for j in range(j_lo, j_hi):
-        q = 0.0
-        act = 0.0
-        for k in range(n_idx.shape[0]):
-            q += n_val[k] * W[j, n_idx[k]]
-            act += n_val[k] * W[A + j, n_idx[k]]
-        vec[o_q + j] = q
-        vec[o_act + j] = act
-    v = 0.0
-    for k in range(n_idx.shape[0]):
-        v += n_val[k] * W[2 * A, n_idx[k]]
-    return v
-
-
-@numba.njit(cache=True, inline="always")
-def softmax_weights(rl, vec, off, A, beta, bonus):
-    """Unnormalised softmax weights exp(beta v_j) into vec[o_w:] (Eq. 3); returns their sum."""
-    o_q, o_w, o_s2q, o_kv, o_P = off[0], off[2], off[3], off[4], off[5]
-    total = 0.0
-    for j in range(A):
-        v = softmax_value(rl.values, vec[o_q + j], vec[o_kv + j], vec[o_P + j * A + j],
-                          vec[o_s2q + j], bonus)
-        x = math.exp(min(beta * v, LOGIT_CAP))  # Eq. 3, as the original: no shift
-        vec[o_w + j] = x
-        total += x
-    if not (total > 0.0 and total < np.inf):
-        # Every term under- or overflowed (the original would give NaN): shift by the max.
-        vmax = -np.inf
-        for j in range(A):
-            v = softmax_value(rl.values, vec[o_q + j], vec[o_kv + j], vec[o_P + j * A + j],
-                              vec[o_s2q + j], bonus)
-            vec[o_w + j] = beta * v
-            vmax = max(vmax, beta * v)
-        total = 0.0
-        for j in range(A):
-            x = math.exp(vec[o_w + j] - vmax)
-            vec[o_w + j] = x
-            total += x
-    return total
-
-
-@numba.njit(cache=True, inline="always")
-def draw_weighted(vec, o_w, A, total, u):
-    """The first action whose cumulative weight reaches u * total (inverse CDF)."""
-    target = u * total
-    c = 0.0
-    for j in range(A):
-        c += vec[o_w + j]
-        if c >= target:
-            return j
-    # Rounding left the cumulative sum short of target: the last positive weight.
-    for j in range(A - 1, -1, -1):
-        if vec[o_w + j] > 0.0:
-            return j
-    return -1
-
-
-@numba.njit(cache=True, inline="always")
-def exploration_width(rl, tk, vec, off, A, sigma_fixed, gain, mu, a, m1, m2, r_short,
-                      r_long, r_hat):
-    """The parameter's exploration width sigma (docs/model.md#the-seven-models), floored at
-    0.1 (0 for epsilon-greedy, whose parameter is not Gaussian)."""
-    o_s2q, o_P, o_arm = off[3], off[5], off[10]
-    sigma_rule = rl.sigma
-    sigma_max = tk.sigma_max
-    if sigma_rule == S_EPSILON:
-        return 0.0
-    if sigma_rule == S_FIXED:
-        sigma = sigma_fixed
-    elif sigma_rule == S_KALMAN:
-        sigma = sigmoid_width(sigma_max, -gain * vec[o_P + a * A + a])
-    elif sigma_rule == S_SIGMA2Q:
-        sigma = sigmoid_width(sigma_max, -gain * vec[o_s2q + a])
-    elif sigma_rule == S_SIGMA2Q_META1:
-        sigma = sigmoid_width(sigma_max, -gain * vec[o_s2q + a]) + sigmoid_width(
-            sigma_max, gain * m1)
-    elif sigma_rule == S_ARM_VAR:  # G(-g var_a), the chosen arm's reward variance
-        sigma = sigmoid_width(sigma_max, -gain * arm_variance(
-            vec[o_arm + a], vec[o_arm + A + a], vec[o_arm + 2 * A + a]))
-    else:
-        if rl.sigma_trend:  # G(mu tau2 Delta r_long): the trend, not the accumulated level
-            x = gain * mu * (r_short - (r_long if sigma_rule == S_META1 else r_hat))
-        else:
-            x = gain * (m1 if sigma_rule == S_META1 else m2)
-        sigma = SIGMA_FLOOR if x > tk.x_sat else sigmoid_width(sigma_max, x)
-    return max(sigma, SIGMA_FLOOR)
-
-
-@numba.njit(cache=True, inline="always")
-def choose_param(rl, tk, vec, o_g, center, sigma, explore, key, j_theta):
-    """The parameter (Eq. 4): Gaussian around the actor's mean, on the grid or clipped to the
-    range; for epsilon-greedy uniform when exploring, else the mean. (theta, j_theta, key);
-    j_theta, the grid index, is left as it was for a continuous parameter."""
-    pmin = tk.pmin
-    step = tk.step
-    n_grid = tk.n_grid
-    if rl.sigma == S_EPSILON:
-        if explore:  # uniform on the range (on the grid: a uniform grid point)
-            key += GOLDEN
-            u = to_unit(mix64(key))
-            if rl.continuous:
-                theta = pmin + u * (tk.pmax - pmin)
-            else:
-                j_theta = min(int(u * n_grid), n_grid - 1)
-                theta = pmin + j_theta * step
-        elif rl.continuous:
-            theta = min(max(center, pmin), tk.pmax)
-        else:  # the grid point nearest the actor's mean
-            j_theta = min(max(int(math.floor((center - pmin) / step + 0.5)), 0), n_grid - 1)
-            theta = pmin + j_theta * step
-        return theta, j_theta, key
-    key += GOLDEN
-    u = to_unit(mix64(key))
-    if rl.continuous:
-        key += GOLDEN
-        u2 = to_unit(mix64(key))
-        z = math.sqrt(-2.0 * math.log(u)) * math.cos(2.0 * math.pi * u2)
-        theta = min(max(center + sigma * z, pmin), tk.pmax)
-    else:
-        j_theta = draw_grid(vec, o_g, center, sigma, u, pmin, step, n_grid)
-        theta = pmin + j_theta * step
-    return theta, j_theta, key
-
-
-@numba.njit(cache=True, inline="always")
-def record_replay(rp, row, rl, tk, vec, off, A, has_next, a, theta, center, sigma, beta,
-                  total, v_now, delta, dq, r_short, r_long, r_hat, m1, m2):
-    """Row `row` of a replay trace (REPLAY columns), with the next decision's log-likelihood."""
-    o_q, o_act, o_w, o_s2q, o_kv, o_P = off[0], off[1], off[2], off[3], off[4], off[5]
-    for j in range(A):
-        rp[row, RP_Q + j] = vec[o_q + j]
-        rp[row, RP_ACT + j] = vec[o_act + j]
-        rp[row, RP_PA + j] = vec[o_w + j] / total
-        rp[row, RP_KV + j] = vec[o_kv + j]
-        rp[row, RP_KCOV + j] = vec[o_P + j * A + j]
-        rp[row, RP_S2Q + j] = vec[o_s2q + j]
-    rp[row, RP_V] = v_now
-    rp[row, RP_DELTA] = delta
-    rp[row, RP_R_SHORT] = r_short
-    rp[row, RP_R_MID] = r_long
-    rp[row, RP_META] = m1
-    rp[row, RP_BETA] = beta
-    rp[row, RP_R_HAT] = r_hat
-    rp[row, RP_META2] = m2
-    rp[row, RP_DELTA_Q] = dq
-    rp[row, RP_SIGMA] = sigma
-    if has_next:
-        rp[row, RP_LL_A] = math.log(max(vec[o_w + a] / total, PROB_FLOOR))
-        if rl.sigma == S_EPSILON:
-            rp[row, RP_LL_P] = np.nan  # a mixture with a point mass: no density
-        elif rl.continuous:
-            z = (theta - center) / sigma
-            rp[row, RP_LL_P] = -0.5 * z * z - math.log(sigma * math.sqrt(2.0 * math.pi))
-        else:
-            rp[row, RP_LL_P] = grid_logprob(center, sigma, theta, tk.pmin, tk.step, tk.n_grid)
-    else:  # no recorded next decision: the sigma the final variables give (for the
-        # action-dependent rules, that of the last executed action), as the log has it
-        rp[row, RP_LL_A] = np.nan
-        rp[row, RP_LL_P] = np.nan
-
-
-# ---------------------------------------------------------------------------------------
-# The loop.
 @numba.njit(cache=True)
-def run_agent(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star, W, vec, sc, hrng,
-              tvl, key, n_steps, mode, rec_a, rec_theta, rec_r, trace, tr_i, rp):
+def _loop(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star, W, vec, sc, hrng,
+          tvl, key, n_steps, init, draw, task_reward, rec_a, rec_theta, rec_r, trace, tr_i, rp,
+          same_state=False):
     """Run `n_steps` steps of one agent; returns (sum of engagement, sum of reward, key).
 
-    ``mode`` (:class:`Mode`) says how the call is driven: recorded decisions are
-    ``rec_a[t]`` (0-based), ``rec_theta[t]``, executed at step t; recorded rewards
-    ``rec_r[t]``. With ``mode.same_state`` the outputs computed for the decision (Q, ACT, V)
-    serve the next step's updates, and after learning only the learned action's rows and V
-    are recomputed: the same numbers as the general path, with 3 of its 23 dot products.
+    The mode (:class:`Mode`) as separate flags, so that simulate_batch passes them as
+    constants and the compiler drops the other modes' code from the batched loop (measured:
+    3x the speed of eps-greedy's step, 1.5x that of meta, against a Mode record):
+
+    * ``init``: first take the initial decision (phase 7 alone), as at the start of a run.
+    * ``draw``: decisions are drawn from the agent's stream ``key``; otherwise they are the
+      recorded ``rec_a[t]`` (0-based), ``rec_theta[t]`` executed at step t.
+    * ``task_reward``: the task (schedule ``a_star``, ``mu_star``) gives the reward;
+      otherwise step t's reward is ``rec_r[t]``.
+    * ``same_state``: the next state is always the decision's state (s = s', one-state
+      tasks such as TCDS). The outputs computed for the decision (Q, ACT, V) then serve the
+      next step's updates, and after learning only the learned action's rows and V are
+      recomputed: the same numbers as the general path, with 3 of its 23 dot products (A = 6).
+
     ``trace`` (N_TRACE x R x T+1) is written at run ``tr_i`` when it has T+1 columns;
     ``rp`` (T+1 x N_REPLAY), the full replay trace, when it has T+1 rows.
     State lives in W, vec, sc (and the person's stream in hrng), so calls can be chained.
+
+    The loop's sections are the step's phases, in order: 1 observe (the task answers),
+    2 meta-learn (Eq. 7), 3-6 learn (KTD-Q, Q-learning, critic, actor), 7 decide. They are
+    written out in one body rather than as inlined helpers: every array handed to a helper,
+    inlined or not, costs reference-count updates at each step; the same step split into
+    ten inlined phase functions (bit for bit the same results) ran 1.5x slower for meta
+    and kalman-ql and 3x for eps-greedy (see the module docstring).
     """
     A = W.shape[0] // 2
-    rl = rules_of(opts)
-    tk = task_of(tv)
-    off = vec_layout(A, tk.n_grid)
-    o_q, o_act, o_w, o_P, o_g, o_h, o_arm, o_buf = (off[0], off[1], off[2], off[5], off[8],
-                                                   off[9], off[10], off[11])
-    init = mode.init
-    draw = mode.draw
-    same_state = mode.same_state
+    n_grid = int(math.floor((tv[T_PMAX] - tv[T_PMIN]) / tv[T_STEP] + 0.5)) + 1
+    o_q, o_act, o_w, o_s2q, o_kv, o_P, o_L, o_Y, o_g, o_h, o_arm, o_buf = vec_layout(A, n_grid)
+    # Parameters and options as scalars.
     beta_fixed = p[P_BETA]
     gamma = p[P_GAMMA]
     alpha_q = p[P_ALPHA_Q]
     alpha_c = p[P_ALPHA_C]
     alpha_a = p[P_ALPHA_A]
-    kappa = p[P_KAPPA]
-    var_obs = p[P_VAR_OBS]
     sigma_fixed = p[P_SIGMA]
     gain = p[P_GAIN]
     bonus = p[P_BONUS]
     eta = p[P_ETA]
+    kappa = p[P_KAPPA]
+    var_obs = p[P_VAR_OBS]
     tau1 = p[P_TAU1]
     tau2 = p[P_TAU2]
     mu = p[P_MU]
+    values_rule = opts[O_VALUES]
+    beta_rule = opts[O_BETA]
+    sigma_rule = opts[O_SIGMA]
+    kalman = opts[O_KALMAN] != 0
+    cacla = opts[O_CACLA] != 0
+    continuous = opts[O_CONTINUOUS] != 0
+    headpose = opts[O_HEADPOSE] != 0
+    need_s2q = opts[O_NEED_S2Q] != 0
+    need_m1 = opts[O_NEED_M1] != 0
+    need_m2 = opts[O_NEED_M2] != 0
+    sigma_trend = opts[O_SIGMA_TREND] != 0
+    select_rule = opts[O_SELECT]
+    need_arms = opts[O_NEED_ARMS] != 0
     eps_decay = p[P_EPS_DECAY]
     eps_min = p[P_EPS_MIN]
     d_arm = p[P_BANDIT_DISCOUNT]
     ucb_c = p[P_UCB_C]
     ts_scale = p[P_TS_SCALE]
-    win = int(p[P_WINDOW]) if rl.select == SEL_SWUCB else 0
+    win = int(p[P_WINDOW]) if select_rule == SEL_SWUCB else 0
     if vec.shape[0] < o_buf + 2 * win:
         raise ValueError("the state has no room for the SW-UCB window (kernel.window_slots)")
+    eta1 = tv[T_ETA1]
+    eta2 = tv[T_ETA2]
+    width = tv[T_WIDTH]
+    e_min = tv[T_EMIN]
+    e_max = tv[T_EMAX]
+    lam = tv[T_LAM]
+    pmin = tv[T_PMIN]
+    pmax = tv[T_PMAX]
+    step = tv[T_STEP]
+    sigma_max = SIGMA_MAX_FRACTION * (pmax - pmin)
+    x_sat = saturation_point(sigma_max)
     record = trace.shape[2] == n_steps + 1
     replaying = rp.shape[0] == n_steps + 1
     # Learned scalars.
@@ -897,54 +587,224 @@ def run_agent(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star, W, vec, 
     v_now = sc[C_V]
     for t in range(-1 if init else 0, n_steps):
         if t >= 0:
-            e, e_hat, r, mu_tab = observe(rl, tk, vec, o_h, a_star, mu_star, hrng, tvl, rec_r,
-                                          mode.task_reward, t, a, theta, j_theta, e, e_hat,
-                                          mu_tab)
+            # -- 1. the task answers decision (a, theta) -----------------------------------
+            if task_reward:
+                a_opt = a_star[t]
+                mu_opt = mu_star[t]
+                if continuous:
+                    h = reengagement(theta, mu_opt, width)
+                else:  # theta is grid point j_theta: H from a table rebuilt when mu* moves
+                    if mu_opt != mu_tab:
+                        for j in range(n_grid):
+                            vec[o_h + j] = reengagement(pmin + j * step, mu_opt, width)
+                        mu_tab = mu_opt
+                    h = vec[o_h + j_theta]
+                e_new = engagement_step(e, a == a_opt, h, eta1, eta2, e_min, e_max)
+                if headpose:
+                    e_hat, r = headpose_respond(hrng, tvl, a, theta, a_opt, mu_opt, e_hat)
+                else:
+                    r = reward(e_new, e, lam, e_min, e_max)
+                    e_hat = e_new
+                e = e_new
+            else:
+                r = rec_r[t + 1]
             sum_e += e
             sum_r += r
-            r_short, r_long, r_hat, m1, m2 = meta_learn(rl, tau1, tau2, mu, r, r_short, r_long,
-                                                        r_hat, m1, m2)
-            if rl.need_arms:
-                arm_t = update_arms(vec, o_arm, o_buf, A, rl.select, win, d_arm, arm_t, a, r)
-            delta, dq = learn(rl, gamma, alpha_q, alpha_c, alpha_a, kappa, var_obs, W, vec, off,
-                              A, s_idx, s_val, n_idx, n_val, same_state, a, r, theta, v_now)
+            # -- 2. reward running averages and meta-parameters (Eq. 7) --------------------
+            if need_m1 or need_m2:
+                r_short += (r - r_short) / tau1
+            if need_m1:
+                r_long += (r_short - r_long) / tau2
+                m1 += mu * (r_short - r_long)
+            if need_m2:
+                r_hat += (r - r_hat) / tau2
+                m2 += mu * (r_short - r_hat)
+            # -- 2b. the bandit baselines' arm statistics N_j, S_j, Q_j (docs/baselines.md) ----
+            if need_arms:
+                if select_rule == SEL_SWUCB:  # the last `win` (a, r): drop the oldest
+                    slot = arm_t % win
+                    if arm_t >= win:
+                        a_old = int(vec[o_buf + slot])
+                        r_old = vec[o_buf + win + slot]
+                        vec[o_arm + a_old] -= 1.0
+                        vec[o_arm + A + a_old] -= r_old
+                        vec[o_arm + 2 * A + a_old] -= r_old * r_old
+                    vec[o_buf + slot] = a
+                    vec[o_buf + win + slot] = r
+                else:  # discounted: every arm's statistics decay by the discount
+                    for j in range(3 * A):
+                        vec[o_arm + j] *= d_arm
+                vec[o_arm + a] += 1.0
+                vec[o_arm + A + a] += r
+                vec[o_arm + 2 * A + a] += r * r
+                arm_t += 1
+            # -- 3. KTD-Q ------------------------------------------------------------------
+            if kalman:
+                ktd_update(vec, o_kv, o_P, o_L, o_Y, A, a, r, gamma, kappa, var_obs)
+            # -- 4. Q-learning (Eq. 1-2) -----------------------------------------------------
+            if same_state:  # s' = s = the decision's state: its outputs are in vec already
+                qmax = -np.inf
+                for j in range(A):
+                    qmax = max(qmax, vec[o_q + j])
+                q_sa = vec[o_q + a]
+                act_a = vec[o_act + a]
+                v_s = v_now
+                v_n = v_now
+            else:
+                qmax = -np.inf
+                for j in range(A):
+                    q = 0.0
+                    for k in range(n_idx.shape[0]):
+                        q += n_val[k] * W[j, n_idx[k]]
+                    qmax = max(qmax, q)
+                q_sa = 0.0
+                v_s = 0.0
+                v_n = 0.0
+                act_a = 0.0
+                for k in range(s_idx.shape[0]):
+                    q_sa += s_val[k] * W[a, s_idx[k]]
+                    v_s += s_val[k] * W[2 * A, s_idx[k]]
+                    act_a += s_val[k] * W[A + a, s_idx[k]]
+                for k in range(n_idx.shape[0]):
+                    v_n += n_val[k] * W[2 * A, n_idx[k]]
+            dq = r + gamma * qmax - q_sa
+            if need_s2q:
+                vec[o_s2q + a] = (1.0 - alpha_q) * vec[o_s2q + a] + alpha_q * dq * dq
+            # -- 5. critic (Eq. 5) and 6. actor (Eq. 6), both from the critic's delta --------
+            delta = r + gamma * v_n - v_s
+            err = theta - act_a
+            step_a = alpha_a * delta * err
+            if cacla:
+                step_a = alpha_a * err if delta > 0.0 else 0.0
+            for k in range(s_idx.shape[0]):
+                f = s_idx[k]
+                W[a, f] += alpha_q * dq * s_val[k]
+                W[2 * A, f] += alpha_c * delta * s_val[k]
+                W[A + a, f] += step_a * s_val[k]
+        # -- 7. decide: outputs in the new state, KTD prediction, beta, softmax ---------------
         # (With same_state only the rows of the action just learned have changed.)
         j_lo, j_hi = (a, a + 1) if same_state and t >= 0 else (0, A)
-        v_now = state_outputs(W, vec, o_q, o_act, A, n_idx, n_val, j_lo, j_hi)
-        if rl.kalman:  # KTD's prediction step: the covariance grows by eta
+        for j in range(j_lo, j_hi):
+            q = 0.0
+            act = 0.0
+            for k in range(n_idx.shape[0]):
+                q += n_val[k] * W[j, n_idx[k]]
+                act += n_val[k] * W[A + j, n_idx[k]]
+            vec[o_q + j] = q
+            vec[o_act + j] = act
+        v_now = 0.0
+        for k in range(n_idx.shape[0]):
+            v_now += n_val[k] * W[2 * A, n_idx[k]]
+        if kalman:
             grow = 1.0 + eta
             for k in range(A * A):
                 vec[o_P + k] *= grow
-        has_next = t + 2 < rec_a.shape[0]
-        if rl.select == SEL_SOFTMAX:
-            if rl.beta == B_META1:
+        if select_rule == SEL_SOFTMAX:
+            if beta_rule == B_META1:
                 beta = beta_from_meta(m1)
-            elif rl.beta == B_META2:
+            elif beta_rule == B_META2:
                 beta = beta_from_meta(m2)
             else:
                 beta = beta_fixed
-            total = softmax_weights(rl, vec, off, A, beta, bonus)
+            total = 0.0
+            for j in range(A):
+                v = softmax_value(values_rule, vec[o_q + j], vec[o_kv + j], vec[o_P + j * A + j],
+                                  vec[o_s2q + j], bonus)
+                x = math.exp(min(beta * v, LOGIT_CAP))  # Eq. 3, as the original: no shift
+                vec[o_w + j] = x
+                total += x
+            if not (total > 0.0 and total < np.inf):
+                # Every term under- or overflowed (the original would give NaN): shift by the max.
+                vmax = -np.inf
+                for j in range(A):
+                    v = softmax_value(values_rule, vec[o_q + j], vec[o_kv + j],
+                                      vec[o_P + j * A + j], vec[o_s2q + j], bonus)
+                    vec[o_w + j] = beta * v
+                    vmax = max(vmax, beta * v)
+                total = 0.0
+                for j in range(A):
+                    x = math.exp(vec[o_w + j] - vmax)
+                    vec[o_w + j] = x
+                    total += x
+            # The action: drawn (first cumulative weight reaching u * total) or recorded.
             if draw:
                 key += GOLDEN
-                a = draw_weighted(vec, o_w, A, total, to_unit(mix64(key)))
-            elif has_next:
+                target = to_unit(mix64(key)) * total
+                a = -1
+                c = 0.0
+                for j in range(A):
+                    c += vec[o_w + j]
+                    if c >= target:
+                        a = j
+                        break
+                if a < 0:  # rounding left the cumulative sum short of target: last positive
+                    for j in range(A - 1, -1, -1):
+                        if vec[o_w + j] > 0.0:
+                            a = j
+                            break
+            elif t + 2 < rec_a.shape[0]:
                 a = rec_a[t + 2]
         else:
             a, beta, explore, key = select_baseline(
-                vec, o_q, o_w, o_arm, A, rl.select, eps_scale, eps_min, ucb_c, ts_scale,
+                vec, o_q, o_w, o_arm, A, select_rule, eps_scale, eps_min, ucb_c, ts_scale,
                 win, arm_t, key, draw, rec_a, t, a)
             total = 1.0
-            if rl.select == SEL_EPSILON:
+            if select_rule == SEL_EPSILON:
                 eps_scale *= eps_decay
-        sigma = exploration_width(rl, tk, vec, off, A, sigma_fixed, gain, mu, a, m1, m2,
-                                  r_short, r_long, r_hat)
+        # Its exploration width (docs/model.md#the-seven-models), floored at 0.1.
+        if sigma_rule == S_FIXED:
+            sigma = sigma_fixed
+        elif sigma_rule == S_KALMAN:
+            sigma = sigmoid_width(sigma_max, -gain * vec[o_P + a * A + a])
+        elif sigma_rule == S_SIGMA2Q:
+            sigma = sigmoid_width(sigma_max, -gain * vec[o_s2q + a])
+        elif sigma_rule == S_SIGMA2Q_META1:
+            sigma = sigmoid_width(sigma_max, -gain * vec[o_s2q + a]) + sigmoid_width(
+                sigma_max, gain * m1)
+        elif sigma_rule == S_ARM_VAR:  # G(-g var_a), the chosen arm's reward variance
+            sigma = sigmoid_width(sigma_max, -gain * arm_variance(
+                vec[o_arm + a], vec[o_arm + A + a], vec[o_arm + 2 * A + a]))
+        elif sigma_rule == S_EPSILON:
+            sigma = 0.0  # no Gaussian: a uniform draw when exploring, the actor's mean otherwise
+        else:
+            if sigma_trend:  # G(mu tau2 Delta r_long): the trend, not the accumulated level
+                x = gain * mu * (r_short - (r_long if sigma_rule == S_META1 else r_hat))
+            else:
+                x = gain * (m1 if sigma_rule == S_META1 else m2)
+            sigma = SIGMA_FLOOR if x > x_sat else sigmoid_width(sigma_max, x)
+        if sigma_rule != S_EPSILON:
+            sigma = max(sigma, SIGMA_FLOOR)
+        # The parameter (Eq. 4): drawn on the grid or Gaussian clipped to the range, or recorded.
         center = vec[o_act + a]
-        if draw:
-            theta, j_theta, key = choose_param(rl, tk, vec, o_g, center, sigma, explore, key,
-                                               j_theta)
-        elif has_next:
+        if draw and sigma_rule == S_EPSILON:
+            if explore:  # uniform on the range (on the grid: a uniform grid point)
+                key += GOLDEN
+                u = to_unit(mix64(key))
+                if continuous:
+                    theta = pmin + u * (pmax - pmin)
+                else:
+                    j_theta = min(int(u * n_grid), n_grid - 1)
+                    theta = pmin + j_theta * step
+            elif continuous:
+                theta = min(max(center, pmin), pmax)
+            else:  # the grid point nearest the actor's mean
+                j_theta = min(max(int(math.floor((center - pmin) / step + 0.5)), 0), n_grid - 1)
+                theta = pmin + j_theta * step
+        elif draw:
+            key += GOLDEN
+            u = to_unit(mix64(key))
+            if continuous:
+                key += GOLDEN
+                u2 = to_unit(mix64(key))
+                z = math.sqrt(-2.0 * math.log(u)) * math.cos(2.0 * math.pi * u2)
+                theta = min(max(center + sigma * z, pmin), pmax)
+            else:
+                j_theta = draw_grid(vec, o_g, center, sigma, u, pmin, step, n_grid)
+                theta = pmin + j_theta * step
+        elif t + 2 < rec_a.shape[0]:
             theta = rec_theta[t + 2]
-            j_theta = int(math.floor((theta - tk.pmin) / tk.step + 0.5))
+            j_theta = int(math.floor((theta - pmin) / step + 0.5))
+        # -- records -------------------------------------------------------------------------
         if record:
             col = t + 1
             trace[TR_E, tr_i, col] = e
@@ -955,8 +815,38 @@ def run_agent(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star, W, vec, 
             trace[TR_BETA, tr_i, col] = beta
             trace[TR_SIGMA, tr_i, col] = sigma
         if replaying:
-            record_replay(rp, t + 1, rl, tk, vec, off, A, has_next, a, theta, center, sigma,
-                          beta, total, v_now, delta, dq, r_short, r_long, r_hat, m1, m2)
+            row = t + 1
+            for j in range(A):
+                rp[row, RP_Q + j] = vec[o_q + j]
+                rp[row, RP_ACT + j] = vec[o_act + j]
+                rp[row, RP_PA + j] = vec[o_w + j] / total
+                rp[row, RP_KV + j] = vec[o_kv + j]
+                rp[row, RP_KCOV + j] = vec[o_P + j * A + j]
+                rp[row, RP_S2Q + j] = vec[o_s2q + j]
+            rp[row, RP_V] = v_now
+            rp[row, RP_DELTA] = delta
+            rp[row, RP_R_SHORT] = r_short
+            rp[row, RP_R_MID] = r_long
+            rp[row, RP_META] = m1
+            rp[row, RP_BETA] = beta
+            rp[row, RP_R_HAT] = r_hat
+            rp[row, RP_META2] = m2
+            rp[row, RP_DELTA_Q] = dq
+            if t + 2 < rec_a.shape[0]:
+                rp[row, RP_SIGMA] = sigma
+                rp[row, RP_LL_A] = math.log(max(vec[o_w + a] / total, PROB_FLOOR))
+                if sigma_rule == S_EPSILON:
+                    rp[row, RP_LL_P] = np.nan  # a mixture with a point mass: no density
+                elif continuous:
+                    z = (theta - center) / sigma
+                    rp[row, RP_LL_P] = -0.5 * z * z - math.log(sigma * math.sqrt(2.0 * math.pi))
+                else:
+                    rp[row, RP_LL_P] = grid_logprob(center, sigma, theta, pmin, step, n_grid)
+            else:  # no recorded next decision: the sigma the final variables give (for the
+                # action-dependent rules, that of the last executed action), as the log has it
+                rp[row, RP_SIGMA] = sigma
+                rp[row, RP_LL_A] = np.nan
+                rp[row, RP_LL_P] = np.nan
     # Keep the learned scalars for a later call.
     sc[C_R_SHORT] = r_short
     sc[C_R_LONG] = r_long
@@ -984,9 +874,20 @@ def agent_run(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star,
               W, vec, sc, hrng, tvl, key, n_steps, init, draw, task_reward,
               rec_a, rec_theta, rec_r, trace, tr_i, rp, same_state=False):
     """:func:`run_agent` with the mode as positional flags (the earlier signature)."""
-    return run_agent(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star, W, vec, sc,
-                     hrng, tvl, key, n_steps, Mode(init, draw, task_reward, same_state),
-                     rec_a, rec_theta, rec_r, trace, tr_i, rp)
+    return _loop(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star, W, vec, sc,
+                 hrng, tvl, key, n_steps, init, draw, task_reward, rec_a, rec_theta, rec_r,
+                 trace, tr_i, rp, same_state)
+
+
+@numba.njit(cache=True)
+def run_agent(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star, W, vec, sc, hrng,
+              tvl, key, n_steps, mode, rec_a, rec_theta, rec_r, trace, tr_i, rp):
+    """The agent's loop driven by a :class:`Mode` record: kernel.BATCHED, kernel.REPLAY or
+    kernel.online_mode(init); the arguments otherwise as :func:`agent_run`'s."""
+    return _loop(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star, W, vec, sc,
+                 hrng, tvl, key, n_steps, mode.init, mode.draw, mode.task_reward, rec_a,
+                 rec_theta, rec_r, trace, tr_i, rp, mode.same_state)
+
 
 # ---------------------------------------------------------------------------------------
 # Batched runs.
@@ -1013,10 +914,10 @@ def simulate_batch(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s_va
         hrng[1] = stream_key(seed, run_ids[i], np.uint64(1))
         tvl = tv.copy()
         key = hrng[0]
-        sum_e, sum_r, key = run_agent(params[i], opts, tvl, s_idx, s_val, s_idx, s_val,
-                                      a_star, mu_star, W, vec, sc, hrng, tvl, key, T,
-                                      Mode(True, True, True, True), no_rec_i, no_rec_f,
-                                      no_rec_f, trace, i, no_rp)
+        sum_e, sum_r, key = _loop(params[i], opts, tvl, s_idx, s_val, s_idx, s_val,
+                                  a_star, mu_star, W, vec, sc, hrng, tvl, key, T, True,
+                                  True, True, no_rec_i, no_rec_f, no_rec_f, trace, i,
+                                  no_rp, True)
         out_e[i] = (sum_e + tv[T_E0]) / (T + 1)
         out_r[i] = sum_r / (T + 1)
 
