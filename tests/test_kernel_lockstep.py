@@ -100,18 +100,17 @@ def test_result_independent_of_block_size_and_threads():
     assert alone[0][0] == ref[0][17]
 
 
-def test_auto_takes_lockstep_only_where_it_applies():
+def test_lockstep_covers_only_what_it_computes():
     for name in COVERED:
         assert lockstep.supports(option_vector(get_model(name), SHORT, AgentOptions()))
     for name in ("kalman-ql", "kalman-uncertainty", "eps-greedy", "d-ucb", "sw-ucb", "d-ts"):
         assert not lockstep.supports(option_vector(get_model(name), SHORT, AgentOptions()))
     for task in (TaskConfig(sampling="continuous"), TaskConfig(reward_source="headpose")):
         assert not lockstep.supports(option_vector(get_model("meta"), task, AgentOptions()))
-    # auto on an uncovered case is the scalar path, exactly.
-    cont = TaskConfig(blocks=2, block_length=50, sampling="continuous")
-    a = simulate("meta", {}, runs=5, seed=1, task=cont, backend="auto")
-    b = simulate("meta", {}, runs=5, seed=1, task=cont, backend="scalar")
-    np.testing.assert_array_equal(a.mean_engagement, b.mean_engagement)
+    # The default is the scalar path, exactly.
+    a = simulate("meta", {}, runs=5, seed=1, task=SHORT, trace=True)
+    b = simulate("meta", {}, runs=5, seed=1, task=SHORT, trace=True, backend="scalar")
+    np.testing.assert_array_equal(a.trace["sigma"], b.trace["sigma"])
 
 
 def test_backend_errors():

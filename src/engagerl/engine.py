@@ -37,11 +37,12 @@ REPLAY_COLUMNS: tuple[str, ...] = (
 SIGMA2Q_INIT = 1.0
 # Agent-steps per kernel call of `simulate` (about 0.5 s on one core).
 SLICE_STEPS = 5_000_000
-BACKENDS = ("auto", "lockstep", "scalar")
-"""Batched paths of :func:`simulate`: ``lockstep`` computes blocks of runs together
+BACKENDS = ("scalar", "lockstep")
+"""Batched paths of :func:`simulate`: ``scalar`` (the default) one run at a time
+(:func:`engagerl.kernel.run_agent`, every model); ``lockstep`` blocks of runs together
 (:mod:`engagerl.lockstep`, vectorised across runs; the softmax models without KTD-Q on
-the grid), ``scalar`` one run at a time (:func:`engagerl.kernel.run_agent`, every model);
-``auto`` takes lockstep where it applies."""
+the grid). Opt-in: measured on the 2-core machine it is faster for some models and
+parameters and slower for others (README, "Kernel backends")."""
 
 
 @dataclass(frozen=True)
@@ -131,7 +132,7 @@ def simulate(
     trace: bool = False,
     agent: AgentOptions | None = None,
     progress: Callable[[int], None] | None = None,
-    backend: str = "auto",
+    backend: str = "scalar",
 ) -> SimResult:
     """Run `runs` independent runs of `model` on `task`.
 
@@ -175,9 +176,9 @@ def simulate(
     fits = lockstep.supports(opts)
     if backend == "lockstep" and not fits:
         raise UsageError(f"the lockstep backend covers the softmax models without KTD-Q on "
-                         f"the grid with the engagement reward; use backend='scalar' (or "
-                         f"'auto') for {m.name} on this task")
-    batch = lockstep.simulate_lockstep if backend != "scalar" and fits else None
+                         f"the grid with the engagement reward; use backend='scalar' for "
+                         f"{m.name} on this task")
+    batch = lockstep.simulate_lockstep if backend == "lockstep" else None
     out_e = np.empty(runs)
     out_r = np.empty(runs)
     tr = np.empty((kernel.N_TRACE, runs, T + 1) if trace else (kernel.N_TRACE, 0, 0))
