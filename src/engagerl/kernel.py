@@ -499,11 +499,8 @@ def agent_run(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star,
     sigma_trend = opts[O_SIGMA_TREND] != 0
     select_rule = opts[O_SELECT]
     need_arms = opts[O_NEED_ARMS] != 0
-    eps_decay = p[P_EPS_DECAY]
-    eps_min = p[P_EPS_MIN]
-    d_arm = p[P_BANDIT_DISCOUNT]
-    ucb_c = p[P_UCB_C]
-    ts_scale = p[P_TS_SCALE]
+    # (The baselines' other parameters are read from p where they are used: fewer live
+    # values in the loop of the seven original models.)
     win = int(p[P_WINDOW]) if select_rule == SEL_SWUCB else 0
     if vec.shape[0] < o_buf + 2 * win:
         raise ValueError("the state has no room for the SW-UCB window (kernel.window_slots)")
@@ -591,7 +588,7 @@ def agent_run(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star,
                     vec[o_buf + win + slot] = r
                 else:  # discounted: every arm's statistics decay by the discount
                     for j in range(3 * A):
-                        vec[o_arm + j] *= d_arm
+                        vec[o_arm + j] *= p[P_BANDIT_DISCOUNT]
                 vec[o_arm + a] += 1.0
                 vec[o_arm + A + a] += r
                 vec[o_arm + 2 * A + a] += r * r
@@ -704,11 +701,11 @@ def agent_run(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star,
                 a = rec_a[t + 2]
         else:
             a, beta, explore, key = select_baseline(
-                vec, o_q, o_w, o_arm, A, select_rule, eps_scale, eps_min, ucb_c, ts_scale,
-                win, arm_t, key, draw, rec_a, t, a)
+                vec, o_q, o_w, o_arm, A, select_rule, eps_scale, p[P_EPS_MIN], p[P_UCB_C],
+                p[P_TS_SCALE], win, arm_t, key, draw, rec_a, t, a)
             total = 1.0
             if select_rule == SEL_EPSILON:
-                eps_scale *= eps_decay
+                eps_scale *= p[P_EPS_DECAY]
         # Its exploration width (docs/model.md#the-seven-models), floored at 0.1.
         if sigma_rule == S_FIXED:
             sigma = sigma_fixed

@@ -161,8 +161,9 @@ def plot_curves(cmp: Comparison, path: Path) -> None:
         ax.set_ylabel("engagement")
         ax.set_xlabel("step" if protocol == "tcds" else "trial")
         ax.set_ylim(0, 10.2)
-    axes[0, 0].legend(ncol=5, fontsize=7, loc="lower right")
-    fig.tight_layout()
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="upper center", ncol=7, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.35 / len(protocols)))
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=90)
     plt.close(fig)
@@ -190,8 +191,9 @@ def plot_profiles(cmp: Comparison, path: Path) -> None:
         ax.set_xlabel("tau (run's mean engagement)")
         ax.set_ylabel("share of runs > tau")
         ax.set_ylim(-0.02, 1.02)
-    axes[0, 0].legend(fontsize=7)
-    fig.tight_layout()
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="center right", fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0, 0.87, 1))
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=90)
     plt.close(fig)
