@@ -206,3 +206,20 @@ def test_tune_runs_and_resumes(tmp_path, capsys, monkeypatch):
     from engagerl.sweep import load_results
     _, df = load_results(tmp_path / "r" / "d-ucb" / "top")
     assert e["stage2"]["engagement_mean"] == pytest.approx(df["engagement_mean"].max())
+
+
+@pytest.mark.slow
+def test_compare_with_a_deep_agent(tmp_path, capsys):
+    from engagerl import deep
+
+    if not deep.available():
+        pytest.skip(deep.missing() or "the deep extra is absent")
+    out = tmp_path / "deep"
+    code, _, err = _run(capsys, "compare", "--quick", "--agents", "meta,pdqn",
+                        "--protocols", "tcds", "--deep-runs", "1", "--out", str(out),
+                        "--no-progress")
+    assert code == 0, err
+    rows = {r["agent"]: r for r in csv.DictReader((out / "compare.csv").open())}
+    assert rows["pdqn"]["runs"] == "1" and 0 <= float(rows["pdqn"]["mean"]) <= 10
+    assert rows["pdqn"]["p_ci_low"] == "nan"  # one run: no interval, and none claimed
+    assert "too few runs for an interval: pdqn" in (out / "compare.md").read_text()

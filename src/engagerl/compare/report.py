@@ -84,10 +84,12 @@ def markdown(cmp: Comparison, command: str) -> str:
         better = [r["agent"] for r in sub if r["p_ci_low"] > 0.5]
         worse = [r["agent"] for r in sub if r["p_ci_high"] < 0.5]
         tied = [r["agent"] for r in sub if r["p_ci_low"] <= 0.5 <= r["p_ci_high"]]
+        few = [r["agent"] for r in sub if not math.isfinite(r["p_ci_low"])]
         lines.append(f"* **{protocol}**: meta better than {', '.join(better) or 'none'}; "
                      f"worse than {', '.join(worse) or 'none'}; not distinguishable from "
                      f"{', '.join(tied) or 'none'} (P(meta > X) interval on either side of 0.5 "
-                     "or containing it).")
+                     "or containing it)"
+                     + (f"; too few runs for an interval: {', '.join(few)}." if few else "."))
     lines.append("")
     imp = cmp.results.get("headpose-impulse", {})
     if imp:

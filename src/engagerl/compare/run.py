@@ -95,7 +95,9 @@ def _bootstrap(data: tuple[np.ndarray, ...], statistic: Callable[..., Any], seed
                vectorized: bool) -> tuple[float, float]:
     from scipy import stats
 
-    if all(d.size > 1 and np.all(d == d.flat[0]) for d in data) or any(d.size < 2 for d in data):
+    if any(d.size < 2 for d in data):  # one run: no interval (reported as n/a)
+        return math.nan, math.nan
+    if all(np.all(d == d.flat[0]) for d in data):  # constant: a zero-width interval
         v = float(statistic(*data)) if not vectorized else float(statistic(*data, axis=-1))
         return v, v
     with warnings.catch_warnings():
