@@ -29,6 +29,39 @@ print(json.dumps({"R": R, "T": T, "extra_mib": (peak - base) / 1024}))
 """
 
 
+CPU_CHILD = """
+import json, sys, time
+from engagerl.engine import simulate
+from engagerl.models import best_preset, preset_params
+from engagerl.task import TaskConfig
+model, R = sys.argv[1], int(sys.argv[2])
+task = TaskConfig(block_length=1000, blocks=5)
+p = preset_params(model, best_preset(model))
+simulate(model, p, runs=2, task=task)
+best = 0.0
+for _ in range(3):
+    c0 = time.process_time()
+    simulate(model, p, runs=R, task=task, seed=1)
+    best = max(best, R * task.steps / (time.process_time() - c0))
+print(json.dumps({"model": model, "per_cpu_second": best}))
+"""
+
+
+def cpu_table(models: list[str], R: int) -> str:
+    """Agent-steps per CPU-second on one thread (fresh process per model, best of 3): steadier
+    than wall-clock rates when other processes share the machine."""
+    import os
+
+    env = dict(os.environ, NUMBA_NUM_THREADS="1")
+    lines = [f"{'model':<20}{'agent-steps per CPU-second (1 thread)':>40}", "-" * 60]
+    for m in models:
+        out = subprocess.run([sys.executable, "-c", CPU_CHILD, m, str(R)], check=True,
+                             capture_output=True, text=True, env=env).stdout
+        row = json.loads(out.strip().splitlines()[-1])
+        lines.append(f"{m:<20}{row['per_cpu_second']:>40.3g}")
+    return "\n".join(lines)
+
+
 def memory_table(R: int) -> str:
     lines = [f"{'R':>8}{'steps T':>10}{'extra peak RSS (MiB)':>24}", "-" * 42]
     for T in (1000, 10_000, 100_000):
@@ -44,7 +77,14 @@ def main() -> None:
     ap.add_argument("--models", default=None)
     ap.add_argument("--sizes", default="1,1000,100000")
     ap.add_argument("--memory-runs", type=int, default=10_000)
+    ap.add_argument("--cpu", action="store_true",
+                    help="only the one-thread agent-steps per CPU-second table (R = 1000)")
     args = ap.parse_args()
+    if args.cpu:
+        from engagerl.models import MODELS
+
+        print(cpu_table(args.models.split(",") if args.models else list(MODELS), 1000))
+        return
     from engagerl.bench import format_table, run_bench
 
     rows = run_bench(models=args.models.split(",") if args.models else None,
