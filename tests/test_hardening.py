@@ -483,3 +483,22 @@ def test_replay_last_row_has_the_final_sigma(tmp_path, capsys):
     last = float(rows[-1]["sigma"])
     assert np.isfinite(last)
     assert abs(last - log["sigma"][-1]) < 1e-12
+
+
+def test_registered_environments_pass_the_checker():
+    gym = pytest.importorskip("gymnasium")
+    from gymnasium.utils.env_checker import check_env
+
+    from engagerl.envs import ENV_IDS
+
+    for env_id in ENV_IDS:
+        env = gym.make(env_id, blocks=1, block_length=50)
+        check_env(env.unwrapped)
+        env.reset(seed=0)
+        n = 0
+        while True:
+            *_, term, trunc, _ = env.step(env.action_space.sample())
+            n += 1
+            if term or trunc:
+                break
+        assert n == 50, env_id

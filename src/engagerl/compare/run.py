@@ -197,7 +197,10 @@ def run_agent(agent: str, protocol: str, settings: CompareSettings,
         kwargs = {"blocks": task.blocks}
         e = run_online(agent, kwargs, steps=task.steps, runs=settings.deep_runs,
                        seed=protocol_seed(seed, "compare-tcds"))
-        return AgentResult(protocol, agent, e.mean(axis=1), e, time.perf_counter() - t0)
+        # Scored as the kernel agents are: the mean over the starting engagement and the
+        # engagement after each of the run's steps (5001 values).
+        mean = (task.e0 + e.sum(axis=1)) / (e.shape[1] + 1)
+        return AgentResult(protocol, agent, mean, e, time.perf_counter() - t0)
     if protocol == "tcds":
         res = simulate(agent, kernel_params(agent, protocol), runs=runs,
                        seed=protocol_seed(seed, "compare-tcds"), task=tcds_task(settings),
