@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from _fs import Tmpfs  # noqa: F401  (the sweep tests' faults)
 from engagerl.engine import simulate
 from engagerl.sweep import Plan, SweepSpec, load_results
 from engagerl.sweep.spec import parse_spec_text
@@ -97,33 +98,6 @@ def temp_files(directory: str | Path) -> list[Path]:
 
 
 # -- faults ---------------------------------------------------------------------------
-class Tmpfs:
-    """A small tmpfs mounted on a temporary directory (needs root): to fill a disk or make a
-    directory read-only for real."""
-
-    def __init__(self, where: Path, size: str) -> None:
-        import subprocess
-
-        self.path = where
-        where.mkdir(parents=True, exist_ok=True)
-        res = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(where)],
-                             capture_output=True, text=True)
-        if res.returncode != 0:
-            import pytest
-
-            pytest.skip(f"cannot mount a tmpfs here ({res.stderr.strip() or 'not root'})")
-
-    def remount(self, options: str) -> None:
-        import subprocess
-
-        subprocess.run(["mount", "-o", f"remount,{options}", str(self.path)], check=True)
-
-    def unmount(self) -> None:
-        import subprocess
-
-        subprocess.run(["umount", "-l", str(self.path)], check=False)
-
-
 def flip_bit(path: Path, bit: int) -> None:
     data = bytearray(path.read_bytes())
     data[bit // 8] ^= 1 << (bit % 8)

@@ -7,7 +7,6 @@ read-only file system (where the machine allows it), write real files with a rea
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import os
 import signal
@@ -19,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from _fs import Tmpfs, fill
 from conftest import load_log
 from engagerl.cli import main
 from engagerl.errors import UsageError
@@ -117,32 +117,16 @@ def test_check_output_helpers(tmp_path):
 
 # -- a read-only and a full file system, for real -------------------------------------------
 
-@contextlib.contextmanager
-def mounted_tmpfs(path: Path, options: str):
-    path.mkdir(parents=True, exist_ok=True)
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(path)],
-                       capture_output=True, text=True)
-    if r.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here ({r.stderr.strip() or 'not root'})")
-    try:
-        yield path
-    finally:
-        subprocess.run(["umount", "-l", str(path)], capture_output=True)
-
-
 @pytest.fixture
 def readonly_dir(tmp_path):
-    with mounted_tmpfs(tmp_path / "ro", "size=1m,ro") as d:
+    with Tmpfs(tmp_path / "ro", "1m", "ro") as d:
         yield d
 
 
 @pytest.fixture
 def full_dir(tmp_path):
-    with mounted_tmpfs(tmp_path / "full", "size=64k") as d:
-        with contextlib.suppress(OSError), open(d / "filler", "wb") as fh:
-            while True:
-                fh.write(b"\0" * 4096)
-                fh.flush()
+    with Tmpfs(tmp_path / "full", "64k") as d:
+        fill(d)
         yield d
 
 

@@ -5,9 +5,7 @@ tmpfs, mounted as root)."""
 from __future__ import annotations
 
 import contextlib
-import errno
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -24,6 +22,7 @@ import pytest
 pytest.importorskip("starlette", reason="needs the 'serve' extra")
 pytest.importorskip("uvicorn", reason="needs the 'serve' extra")
 
+from _fs import Tmpfs, fill  # noqa: E402
 from engagerl.agent import OnlineAgent  # noqa: E402
 
 STARTUP_S = 240  # a first start compiles the kernel (about 30 s on a quiet machine)
@@ -166,32 +165,8 @@ def test_kill_9_under_load_loses_no_acknowledged_step(tmp_path):
 # -- a full disk ------------------------------------------------------------------------------
 @pytest.fixture
 def small_fs(tmp_path):
-    mnt = tmp_path / "small"
-    mnt.mkdir()
-    if os.geteuid() != 0:
-        pytest.skip("mounting a 1 MiB tmpfs needs root")
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=1m", "tmpfs", str(mnt)],
-                       capture_output=True, text=True)
-    if r.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.strip()}")
-    try:
+    with Tmpfs(tmp_path / "small", "1m") as mnt:
         yield mnt
-    finally:
-        subprocess.run(["umount", "-l", str(mnt)], check=False)
-
-
-def fill(directory: Path) -> Path:
-    """Write a file until the file system refuses one more byte."""
-    filler = directory / "filler"
-    with open(filler, "wb", buffering=0) as fh:
-        for size in (65536, 4096, 512, 1):
-            while True:
-                try:
-                    fh.write(b"\0" * size)
-                except OSError as exc:
-                    assert exc.errno == errno.ENOSPC
-                    break
-    return filler
 
 
 def test_full_disk_is_507_and_corrupts_nothing(small_fs):
