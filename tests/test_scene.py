@@ -383,3 +383,84 @@ def test_camera_tracker_reads_the_yaw_from_the_robot_camera_image():
     ph2 = ScenePhysics()
     got = ph2.run_trial(0, 0.5, np.full(5, -21.0))
     assert got[-1] == pytest.approx(ph2.head_yaw(), abs=1e-9)
+
+
+# ---------------------------------------------------------------------------------------
+# Worker processes: the same tables whatever the number of workers; clean shutdown.
+def test_impulse_runs_in_two_workers_equal_one_worker_bit_for_bit():
+    exp = get_config("calibrated").with_changes(onset=8, window=6, durations=(1, 3))
+    one = scene_impulses(exp, [1, 3], runs=3, seed=5, settings=SceneSettings(), workers=1)
+    two = scene_impulses(exp, [1, 3], runs=3, seed=5, settings=SceneSettings(), workers=2)
+    for d in (1, 3):
+        for k, v in one[d].trace.items():
+            assert v.shape[0] == 3
+            assert v.tobytes() == two[d].trace[k].tobytes(), (d, k)
+        for k, v in one[d].metrics.items():
+            assert np.asarray(v).tobytes() == np.asarray(two[d].metrics[k]).tobytes(), (d, k)
+    # the runs differ from each other (each has its own streams), so the order is checked too
+    assert not np.array_equal(one[3].trace["param"][0], one[3].trace["param"][1])
+
+
+CLI = "import sys; from engagerl.cli import main; sys.exit(main())"
+
+
+def _descendants(pid: int) -> set[int]:
+    out: set[int] = set()
+    todo = [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            kids = Path(f"/proc/{p}/task/{p}/children").read_text().split()
+        except OSError:
+            continue
+        for k in map(int, kids):
+            if k not in out:
+                out.add(k)
+                todo.append(k)
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="reads /proc (Linux)")
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
+def test_tables_workers_stop_on_sigterm_and_ctrl_c_leaving_no_process(tmp_path, sig):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "t"
+    proc = subprocess.Popen([sys.executable, "-c", CLI, "scene", "--tables", "--runs",
+                             "50", "--workers", "2", "--no-progress", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 60
+        kids: set[int] = set()
+        while time.monotonic() < deadline and proc.poll() is None:
+            kids = _descendants(proc.pid)
+            if len(kids) >= 2:
+                break
+            time.sleep(0.2)
+        assert len(kids) >= 2, "the workers did not start"
+        time.sleep(1.0)  # the workers are computing
+        kids |= _descendants(proc.pid)
+        proc.send_signal(getattr(signal, sig))
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == (143 if sig == "SIGTERM" else 130), err.decode()[-2000:]
+    assert b"Traceback" not in err, err.decode()[-2000:]
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and any(_alive(k) for k in kids):
+        time.sleep(0.1)
+    assert not [k for k in kids if _alive(k)], "worker processes outlived the command"
+    assert not (out / "tables.md").exists() and not (out / "tables.json").exists()

@@ -72,6 +72,10 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
                         "each; writes DIR/tables.md and DIR/tables.json")
     p.add_argument("--runs", type=int, default=None, metavar="R",
                    help="with --tables: runs per duration (default: the configuration's, 50)")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="with --tables: worker processes for the scene's runs (default: the "
+                        "cores this process may use); the tables are the same bit for bit "
+                        "whatever N")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(handler=cmd_scene)
@@ -123,6 +127,9 @@ def cmd_scene(args: argparse.Namespace) -> int:
         return _tables(args, exp, settings, seed, out)
     if args.runs is not None:
         raise UsageError("--runs applies to --tables only")
+    if args.workers is not None:
+        raise UsageError("--workers applies to --tables only (one session runs in one "
+                         "process)")
     mu = protocol_schedule(exp, args.protocol, trials=args.trials, duration=args.duration)
     sigma_n = args.sigma_n
     if sigma_n is None and args.protocol == "noise":
@@ -197,13 +204,19 @@ def _tables(args: argparse.Namespace, exp: HeadposeExperiment, settings: SceneSe
     if args.model is not None or args.sigma_n is not None:
         raise UsageError("--tables uses the configuration's model and noise: drop --model and "
                          "--sigma-n")
+    from engagerl.sweep.executors import available_cores
+
+    workers = available_cores() if args.workers is None else args.workers
+    if workers < 1:
+        raise UsageError(f"--workers={workers} must be >= 1")
     t0 = time.perf_counter()
 
     def bar(it: Iterable[int]) -> Iterable[int]:
         return tqdm(it, total=runs, desc="scene tables", unit="run", file=sys.stderr,
                     disable=args.no_progress)
 
-    cells = compare_tables(exp, runs=runs, seed=seed, settings=settings, progress=bar)
+    cells = compare_tables(exp, runs=runs, seed=seed, settings=settings, progress=bar,
+                           workers=workers)
     head = ("ideal head" if settings.ideal_head else
             f"physical head ({settings.head_peak_speed:g} deg/s peak)")
     title = (f"Config {exp.name}, {head}: scene vs abstract channel, {runs} runs per duration, "
@@ -219,10 +232,11 @@ def _tables(args: argparse.Namespace, exp: HeadposeExperiment, settings: SceneSe
         json.dump({"config": exp.name, "runs": runs, "seed": seed,
                    "scene": {k: (list(v) if isinstance(v, tuple) else v)
                              for k, v in settings.__dict__.items()},
-                   "seconds": time.perf_counter() - t0, "cells": data}, fh, indent=2)
+                   "seconds": time.perf_counter() - t0, "workers": workers,
+                   "cells": data}, fh, indent=2)
     print(text.splitlines()[-1])
     print(f"scene tables: wrote {out / 'tables.md'}, {out / 'tables.json'} "
-          f"({time.perf_counter() - t0:.0f} s)")
+          f"({time.perf_counter() - t0:.0f} s, {workers} worker{'s' if workers > 1 else ''})")
     return 0
 
 

@@ -14,9 +14,13 @@ seed and run number (:func:`run_seeds`), so run i of a batch is the same whateve
 from __future__ import annotations
 
 import copy
+import dataclasses
+import functools
 import math
-from collections.abc import Callable, Iterable, Sequence
+import os
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -163,11 +167,93 @@ def trace_of(columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
             "param": columns["param"], "beta": columns["beta"], "sigma": columns["sigma"]}
 
 
+def _impulse_run(model: str, exp: HeadposeExperiment, durations: Sequence[int], seed: int,
+                 run: int, settings: SceneSettings, sigma_n: float | None
+                 ) -> dict[int, dict[str, np.ndarray]]:
+    """Run ``run`` of :func:`scene_impulses`: its trace for every duration (common numbers).
+
+    Everything random in it comes from the (seed, run) streams of :func:`run_seeds`, so its
+    result is the same in whichever process, and after whichever other runs, it is computed.
+    """
+    mu0 = impulse_schedule(exp.trials, exp.onset, 0, exp.mu_base, exp.mu_perturbed)
+    warm = Session.start(model, exp, exp.task(mu0, sigma_n=sigma_n), settings, seed=seed,
+                         run=run)
+    for _ in range(exp.onset):
+        warm.step()
+    out: dict[int, dict[str, np.ndarray]] = {}
+    for d in durations:
+        mu = impulse_schedule(exp.trials, exp.onset, d, exp.mu_base, exp.mu_perturbed)
+        branch = warm.fork()
+        branch.interaction.set_schedule(exp.task(mu, sigma_n=sigma_n))
+        while branch.trials_done < exp.trials:
+            branch.step()
+        out[d] = trace_of(branch.columns())
+    return out
+
+
+def _stop_workers(pool: Any, *, graceful: bool) -> None:
+    """Shut a process pool down; on an interrupt its workers are terminated, then killed.
+
+    No worker outlives this call (and none outlives the parent: PR_SET_PDEATHSIG in
+    :func:`engagerl.sweep.executors._worker_init`).
+    """
+    import time
+
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    if graceful:
+        pool.shutdown(wait=True, cancel_futures=True)
+        return
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        if p.is_alive():
+            p.terminate()
+    deadline = time.monotonic() + 2.0
+    for p in procs:
+        p.join(max(0.0, deadline - time.monotonic()))
+    for p in procs:
+        if p.is_alive():
+            p.kill()
+            p.join(1.0)
+
+
+def _runs_in_workers(job: Callable[..., Any], args: tuple[Any, ...], runs: int, workers: int
+                     ) -> Iterator[tuple[int, Any]]:
+    """(run, job(*args, run)) for every run, in the order they finish, from worker processes.
+
+    Spawned processes (the OpenMP layer of numba is not fork-safe), one thread each. Ctrl-C
+    (or SIGTERM, which ``engagerl`` turns into the same unwinding) stops the workers at once.
+    """
+    import multiprocessing as mp
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
+
+    from engagerl.sweep.executors import _worker_init
+
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                               initializer=_worker_init, initargs=(os.getpid(),))
+    graceful = False
+    try:
+        pending = {pool.submit(job, *args, r): r for r in range(runs)}
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for f in sorted(done, key=lambda f: pending[f]):
+                r = pending.pop(f)
+                try:
+                    res = f.result()
+                except BrokenProcessPool:
+                    raise UsageError(f"a scene worker process died during run {r} (out of "
+                                     "memory? killed?); try fewer --workers") from None
+                yield r, res
+        graceful = True
+    finally:
+        _stop_workers(pool, graceful=graceful)
+
+
 def scene_impulses(exp: HeadposeExperiment, durations: Sequence[int], *, runs: int, seed: int,
                    settings: SceneSettings, model: str | None = None,
                    sigma_n: float | None = None, protocol: str = "impulse",
-                   progress: Callable[[Iterable[int]], Iterable[int]] | None = None
-                   ) -> dict[int, ImpulseResult]:
+                   progress: Callable[[Iterable[int]], Iterable[int]] | None = None,
+                   workers: int = 1) -> dict[int, ImpulseResult]:
     """Each impulse duration in the scene on common random numbers (Tables I-IV's metrics).
 
     As in :func:`engagerl.experiments.protocols.run_impulses`, every duration reuses each
@@ -175,35 +261,56 @@ def scene_impulses(exp: HeadposeExperiment, durations: Sequence[int], *, runs: i
     durations: each run plays them once and is then forked (state, random streams and scene
     copied) into one continuation per duration. The result equals running every duration from
     the start.
+
+    ``workers`` > 1 runs the runs in that many worker processes; each run depends only on
+    (seed, run), and the traces are stacked in run order, so the result is the same bit for
+    bit whatever the number of workers. ``progress`` wraps the runs as they finish.
     """
     model = model or exp.model
+    if workers < 1:
+        raise UsageError(f"--workers={workers} must be >= 1")
     s = protocol_seed(seed, protocol)
     mu0 = impulse_schedule(exp.trials, exp.onset, 0, exp.mu_base, exp.mu_perturbed)
     base_task = exp.task(mu0, sigma_n=sigma_n)
-    traces: dict[int, dict[str, list[np.ndarray]]] = {
-        d: {k: [] for k in TRACE_KEYS} for d in durations}
-    it: Iterable[int] = range(runs)
+    ds = list(durations)
+    by_run: dict[int, dict[int, dict[str, np.ndarray]]] = {}
+
+    def finished() -> Iterator[int]:
+        if workers == 1 or runs == 1:
+            for r in range(runs):
+                by_run[r] = _impulse_run(model, exp, ds, s, r, settings, sigma_n)
+                yield r
+        else:
+            job = functools.partial(_impulse_run_at, (model, _plain(exp), ds, s, settings,
+                                                      sigma_n))
+            for r, res in _runs_in_workers(job, (), runs, min(workers, runs)):
+                by_run[r] = res
+                yield r
+
+    it: Iterable[int] = finished()
     if progress is not None:
         it = progress(it)
-    for r in it:
-        warm = Session.start(model, exp, base_task, settings, seed=s, run=r)
-        for _ in range(exp.onset):
-            warm.step()
-        for d in durations:
-            mu = impulse_schedule(exp.trials, exp.onset, d, exp.mu_base, exp.mu_perturbed)
-            branch = warm.fork()
-            branch.interaction.set_schedule(exp.task(mu, sigma_n=sigma_n))
-            while branch.trials_done < exp.trials:
-                branch.step()
-            tr = trace_of(branch.columns())
-            for k in TRACE_KEYS:
-                traces[d][k].append(tr[k])
+    for _ in it:
+        pass
     out: dict[int, ImpulseResult] = {}
-    for d in durations:
+    for d in ds:
         mu = impulse_schedule(exp.trials, exp.onset, d, exp.mu_base, exp.mu_perturbed)
-        trace = {k: np.vstack(v) for k, v in traces[d].items()}
+        trace = {k: np.vstack([by_run[r][d][k] for r in range(runs)]) for k in TRACE_KEYS}
         win = PerturbationWindow(exp.onset, d, exp.window)
         met = perturbation_metrics(trace["engagement"], trace["param"], win, exp.mu_base)
         noise = float(base_task.sigma_n)
         out[d] = ImpulseResult(d, noise, mu, met, trace)
     return out
+
+
+def _plain(exp: HeadposeExperiment) -> dict[str, Any]:
+    """The experiment's fields as picklable data (its mappings are read-only proxies)."""
+    out = {f.name: getattr(exp, f.name) for f in dataclasses.fields(exp)}
+    out["agent"], out["person"] = dict(exp.agent), dict(exp.person)
+    return out
+
+
+def _impulse_run_at(args: tuple[Any, ...], run: int) -> dict[int, dict[str, np.ndarray]]:
+    """A worker process's job: run ``run`` of :func:`scene_impulses`."""
+    model, exp, ds, s, settings, sigma_n = args
+    return _impulse_run(model, HeadposeExperiment(**exp), ds, s, run, settings, sigma_n)

@@ -44,12 +44,15 @@ class CellComparison:
 
 def compare_tables(exp: HeadposeExperiment, *, runs: int, seed: int, settings: SceneSettings,
                    durations: Sequence[int] | None = None,
-                   progress: Callable[[Iterable[int]], Iterable[int]] | None = None
-                   ) -> list[CellComparison]:
-    """Tables I-IV of the scene and of the abstract channel, cell by cell."""
+                   progress: Callable[[Iterable[int]], Iterable[int]] | None = None,
+                   workers: int = 1) -> list[CellComparison]:
+    """Tables I-IV of the scene and of the abstract channel, cell by cell.
+
+    ``workers``: processes for the scene's runs (the result does not depend on it).
+    """
     ds = list(durations or exp.durations)
     scene = measured_tables(scene_impulses(exp, ds, runs=runs, seed=seed, settings=settings,
-                                           progress=progress), seed=seed)
+                                           progress=progress, workers=workers), seed=seed)
     abstract = measured_tables(run_impulses(exp, ds, runs=runs, seed=seed), seed=seed)
     out = []
     for t in TABLES:
