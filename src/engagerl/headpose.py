@@ -29,7 +29,9 @@ cube's yaw):
   ``e_hat -= eta2 H_hat (e_min - e_hat)`` otherwise), or is read off instantly
   (``hp_map='instant'``: ``e_hat = e_min + (e_max - e_min) (H_hat + 1) / 2``);
 * the reward is the task's reward computed from ``e_hat`` in place of ``e``:
-  ``r = (1 - lam) (e_hat - c) / h + lam * 2 (e_hat - e_hat_prev)``.
+  ``r = (1 - lam) (e_hat - c) / h + lam * 2 (e_hat - e_hat_prev)``; with
+  ``hp_reward_delta='true'`` (a reading, simulation only) its change term is the real
+  engagement's, ``lam * 2 (e - e_prev)``.
 
 :func:`headpose_respond` is the jitted trial the kernel calls; :class:`EngagementEstimator` is the
 same estimator for real yaw samples (degrees), for a robot with a head-pose tracker.
@@ -58,12 +60,14 @@ from engagerl.task import (
     T_HP_MAP,
     T_HP_MSD_REF,
     T_HP_NOBS,
+    T_HP_RDELTA,
     T_HP_WIDTH,
     T_HP_WRONG,
     T_LAM,
     T_SIGMA_N,
     engagement_step,
     reward,
+    reward_split,
 )
 
 MSD_REFERENCES = HP_MSD_REFERENCES
@@ -115,11 +119,14 @@ def estimate_step(e_hat: float, h_hat: float, instant: bool, eta1: float, eta2: 
 
 
 @numba.njit(cache=True, inline="always")
-def headpose_respond(rng, tv, a, theta, a_star, mu_star, e_hat):
+def headpose_respond(rng, tv, a, theta, a_star, mu_star, e_hat, e=0.0, e_new=0.0):
     """One trial of the head-pose channel: new estimate e_hat and the reward computed from it.
 
     ``tv`` is the task vector (:meth:`engagerl.task.TaskConfig.vector`); ``a`` and ``a_star``
-    are 0-based actions. Draws only from the person's stream.
+    are 0-based actions. ``e`` and ``e_new`` are the person's real engagement before and after
+    the trial: read only with ``hp_reward_delta='true'`` (the reward's change term
+    ``e_new - e``), so callers of that setting must pass them. Draws only from the person's
+    stream.
     """
     k = tv[T_HP_K]
     spread = k * abs(theta - mu_star) if a == a_star else k * tv[T_HP_WRONG]
@@ -128,6 +135,8 @@ def headpose_respond(rng, tv, a, theta, a_star, mu_star, e_hat):
     hh = implied_h(msd2, k, tv[T_HP_WIDTH], sigma_n, tv[T_HP_CORR] != 0.0)
     eh_new = estimate_step(e_hat, hh, tv[T_HP_MAP] != 0.0, tv[T_ETA1], tv[T_ETA2], tv[T_EMIN],
                            tv[T_EMAX])
+    if tv[T_HP_RDELTA] != 0.0:
+        return eh_new, reward_split(eh_new, e_new - e, tv[T_LAM], tv[T_EMIN], tv[T_EMAX])
     return eh_new, reward(eh_new, e_hat, tv[T_LAM], tv[T_EMIN], tv[T_EMAX])
 
 

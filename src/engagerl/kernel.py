@@ -556,7 +556,8 @@ def agent_run(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star,
                     h = vec[o_h + j_theta]
                 e_new = engagement_step(e, a == a_opt, h, eta1, eta2, e_min, e_max)
                 if headpose:
-                    e_hat, r = headpose_respond(hrng, tvl, a, theta, a_opt, mu_opt, e_hat)
+                    e_hat, r = headpose_respond(hrng, tvl, a, theta, a_opt, mu_opt, e_hat, e,
+                                                e_new)
                 else:
                     r = reward(e_new, e, lam, e_min, e_max)
                     e_hat = e_new
@@ -874,7 +875,7 @@ def drive_task(opts, tv, rec_a, rec_theta, a_star, mu_star, seed, run, e_out, r_
                                 tv[T_EMIN], tv[T_EMAX])
         if opts[O_HEADPOSE]:
             e_hat, r = headpose_respond(hrng, tv, rec_a[t], theta, a_star[t - 1],
-                                        mu_star[t - 1], e_hat)
+                                        mu_star[t - 1], e_hat, e, e_new)
         else:
             r = reward(e_new, e, tv[T_LAM], tv[T_EMIN], tv[T_EMAX])
         e = e_new

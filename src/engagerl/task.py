@@ -25,14 +25,15 @@ from engagerl.limits import check_memory
 # Indices of the task vector read by the kernel.
 T_ETA1, T_ETA2, T_WIDTH, T_E0, T_EMIN, T_EMAX, T_LAM, T_PMIN, T_PMAX, T_STEP = range(10)
 T_SIGMA_N, T_HP_K, T_HP_NOBS, T_HP_WIDTH, T_HP_CORR, T_HP_WRONG = range(10, 16)
-T_HP_MSD_REF, T_HP_MAP = range(16, 18)
-N_TASK = 18
+T_HP_MSD_REF, T_HP_MAP, T_HP_RDELTA = range(16, 19)
+N_TASK = 19
 MAX_ACTIONS = 16
 
 SAMPLING = ("grid", "continuous")
 REWARD_SOURCES = ("engagement", "headpose")
 HP_MSD_REFERENCES = ("cube", "mean")  # engagerl.headpose.MSD_REFERENCES
 HP_MAPS = ("dynamics", "instant")  # engagerl.headpose.ESTIMATE_MAPS
+HP_REWARD_DELTAS = ("estimate", "true")
 
 
 @dataclass(frozen=True)
@@ -86,6 +87,10 @@ class TaskConfig:
     hp_map: str = "dynamics"
     """e_hat from the engagement dynamics driven by the implied H ('dynamics') or read off
     it instantly ('instant')"""
+    hp_reward_delta: str = "estimate"
+    """the head-pose reward's change term: from the estimate, lam * 2 (e_hat - e_hat_prev)
+    ('estimate'), or from the real engagement, lam * 2 (e - e_prev) ('true', simulation only:
+    a robot does not know e); the level term is from e_hat either way"""
     cube_yaws: tuple[float, ...] = (-50.0, -30.0, -10.0, 10.0, 30.0, 50.0)
     """yaw (degrees) of each action's cube, as seen from the person"""
     a_star: tuple[int, ...] | None = field(default=None, repr=False)
@@ -121,9 +126,10 @@ class TaskConfig:
         v[[T_SIGMA_N, T_HP_K, T_HP_NOBS, T_HP_WIDTH, T_HP_CORR, T_HP_WRONG]] = (
             self.sigma_n, self.hp_k, self.hp_n_obs, self.hp_width,
             1.0 if self.hp_noise_correction else 0.0, self.hp_wrong_spread)
-        v[[T_HP_MSD_REF, T_HP_MAP]] = (
+        v[[T_HP_MSD_REF, T_HP_MAP, T_HP_RDELTA]] = (
             1.0 if self.hp_msd_reference == "mean" else 0.0,
-            1.0 if self.hp_map == "instant" else 0.0)
+            1.0 if self.hp_map == "instant" else 0.0,
+            1.0 if self.hp_reward_delta == "true" else 0.0)
         return v
 
     def yaws(self) -> np.ndarray:
@@ -177,6 +183,9 @@ class TaskConfig:
             raise UsageError("task setting hp_msd_reference='mean' needs hp_n_obs >= 2")
         if self.hp_map not in HP_MAPS:
             raise UsageError(f"task setting hp_map={self.hp_map!r}; valid: {', '.join(HP_MAPS)}")
+        if self.hp_reward_delta not in HP_REWARD_DELTAS:
+            raise UsageError(f"task setting hp_reward_delta={self.hp_reward_delta!r}; "
+                             f"valid: {', '.join(HP_REWARD_DELTAS)}")
         if len(self.cube_yaws) < self.n_actions:
             raise UsageError(f"cube_yaws needs {self.n_actions} values (one per action)")
         if self.sampling not in SAMPLING:
@@ -273,3 +282,13 @@ def reward(e: float, e_prev: float, lam: float, e_min: float, e_max: float) -> f
     half = 0.5 * (e_max - e_min)
     centre = e_min + half
     return (1.0 - lam) * (e - centre) / half + lam * 2.0 * (e - e_prev)
+
+
+@numba.njit(cache=True, inline="always")
+def reward_split(level: float, change: float, lam: float, e_min: float, e_max: float) -> float:
+    """The reward with its level and change terms from different sources:
+    ``(1 - lam) (level - c) / h + lam * 2 * change`` (``reward(e, p)`` is
+    ``reward_split(e, e - p)``, to the bit)."""
+    half = 0.5 * (e_max - e_min)
+    centre = e_min + half
+    return (1.0 - lam) * (level - centre) / half + lam * 2.0 * change

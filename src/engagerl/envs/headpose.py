@@ -109,10 +109,11 @@ class HeadposeEnv(gym.Env[np.ndarray, tuple[int, np.ndarray]]):
         k = min(self._t, self._a_star.size - 1)
         a_opt, mu_opt = int(self._a_star[k]), float(self._mu_star[k])
         h = reengagement(theta, mu_opt, task.width)
-        self._e = engagement_step(self._e, int(a) == a_opt, h, task.eta1, task.eta2,
-                                  task.e_min, task.e_max)
+        e_new = engagement_step(self._e, int(a) == a_opt, h, task.eta1, task.eta2,
+                                task.e_min, task.e_max)
         self._e_hat, r = headpose_respond(self._person, self._tv, int(a), theta, a_opt, mu_opt,
-                                          self._e_hat)
+                                          self._e_hat, self._e, e_new)
+        self._e = e_new
         self._t += 1
         truncated = self._t >= self._a_star.size
         return TCDS_FEATURES.copy(), float(r), False, truncated, self._info()

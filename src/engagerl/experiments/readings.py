@@ -57,6 +57,9 @@ READINGS: tuple[Reading, ...] = (
     Reading("instant-estimate", "MSD mapped to e_hat directly (e_hat = 5 (H_hat + 1)) instead "
                                 "of through the dynamics on H_hat",
             fixed={"person.hp_map": "instant"}),
+    Reading("reward-true-delta", "the reward's change term from the real engagement, "
+                                 "lam * 2 (e - e_prev), its level term from e_hat, instead of "
+                                 "both from e_hat", fixed={"person.hp_reward_delta": "true"}),
     Reading("obs-window", "the observation window n searched (3, 5, 10, 20 samples a trial)",
             dims=(cal.Dimension("person.hp_n_obs", "choice", choices=(3, 5, 10, 20),
                                 why="head-pose samples per trial"),)),

@@ -49,7 +49,7 @@ import numpy as np
 
 from engagerl.errors import UsageError
 from engagerl.headpose import EngagementEstimator
-from engagerl.task import TaskConfig, engagement_step, reengagement, reward
+from engagerl.task import TaskConfig, engagement_step, reengagement, reward, reward_split
 
 if TYPE_CHECKING:
     import mujoco
@@ -533,6 +533,7 @@ class Interaction:
         optimal = action == a_opt
         # the person's engagement: the task's dynamics (docs/model.md, "Task")
         h = reengagement(theta, mu_opt, task.width)
+        e_prev = self.engagement
         self.engagement = float(engagement_step(self.engagement, optimal, h, task.eta1,
                                                 task.eta2, task.e_min, task.e_max))
         # gaze targets: the head-pose model's spread around the pointed cube
@@ -548,7 +549,11 @@ class Interaction:
         est = self.estimator
         previous = est.e_hat
         e_hat = est.update(yaw, target_yaw=cube_yaw)
-        r = float(reward(e_hat, previous, task.lam, task.e_min, task.e_max))
+        if task.hp_reward_delta == "true":  # the change term from the real engagement
+            r = float(reward_split(e_hat, self.engagement - e_prev, task.lam, task.e_min,
+                                   task.e_max))
+        else:
+            r = float(reward(e_hat, previous, task.lam, task.e_min, task.e_max))
         self.t += 1
         return TrialRecord(self.t, action, theta, a_opt, mu_opt, self.engagement, e_hat, r,
                            est.msd, est.h_hat, gaze, yaw)
