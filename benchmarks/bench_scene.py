@@ -2,8 +2,9 @@
 
 Usage::
 
-    python benchmarks/bench_scene.py               # ~1 minute
+    python benchmarks/bench_scene.py               # ~2 minutes
     python benchmarks/bench_scene.py --trials 2000 # longer, steadier measurements
+    python benchmarks/bench_scene.py --no-condition   # without the 50-run condition rows
 
 Pinned to one core (``os.sched_setaffinity``; MuJoCo and the online agent are single-threaded).
 Each row is the best of ``--repeats`` passes of a session of the ``calibrated`` configuration
@@ -15,6 +16,13 @@ sample). The frame rows time
 ``ScenePhysics.render`` of the overview camera at 320x240 (``MUJOCO_GL``: egl unless set),
 alone and with the video's text overlay and H.264 encoding. The 1-minute load average is
 printed: other processes on the machine lower every number.
+
+The condition rows are not pinned: they time one whole protocol condition, ``--runs`` runs (50)
+of the 400-trial impulse protocol (D = 10) of the ``calibrated`` configuration
+(:func:`engagerl.scene.session.scene_impulses`, what ``engagerl scene --tables`` runs for each
+duration), wall-clock seconds from the call to the result, with 1 worker process and with
+``--workers`` (default: the cores in the CPU affinity), including the workers' start.
+``--no-condition`` leaves them out.
 """
 
 from __future__ import annotations
@@ -93,14 +101,37 @@ def bench_frames(frames: int, repeats: int, encode: bool) -> float:
     return best
 
 
+def bench_condition(runs: int, workers: int) -> float:
+    """Wall seconds of one 400-trial impulse condition (D = 10), ``runs`` runs, ``workers``."""
+    from engagerl.experiments.configs import get_config
+    from engagerl.scene.session import scene_impulses
+    from engagerl.scene.sim import SceneSettings
+
+    exp = get_config("calibrated")
+    t0 = time.perf_counter()
+    scene_impulses(exp, [10], runs=runs, seed=0, settings=SceneSettings(), workers=workers)
+    return time.perf_counter() - t0
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--trials", type=int, default=500, help="trials per pass (500)")
     ap.add_argument("--frames", type=int, default=150, help="frames per pass (150)")
     ap.add_argument("--repeats", type=int, default=2, help="passes; the best is shown (2)")
+    ap.add_argument("--runs", type=int, default=50,
+                    help="runs of the timed protocol condition (50)")
+    ap.add_argument("--workers", type=int, default=None,
+                    help="workers of the condition's second row (default: the cores in the "
+                         "CPU affinity)")
+    ap.add_argument("--no-condition", action="store_true",
+                    help="leave out the protocol-condition rows")
     args = ap.parse_args()
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    from engagerl.sweep.executors import available_cores
+
+    workers = args.workers or available_cores()
+    cores = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+    if cores is not None:
+        os.sched_setaffinity(0, {sorted(cores)[0]})
     rows = [
         ("trials/s, physical head (no rendering)", bench_trials(args.trials, args.repeats,
                                                                 False)),
@@ -111,11 +142,19 @@ def main() -> None:
                                                                  False)),
         ("frames/s, render + overlay + H.264", bench_frames(args.frames, args.repeats, True)),
     ]
-    print(f"{'measurement':44s} {'rate':>10s}")
+    if not args.no_condition:
+        if cores is not None:
+            os.sched_setaffinity(0, cores)  # the workers inherit the affinity
+        for w in sorted({1, workers}):
+            rows.append((f"s, {args.runs} runs x 400 trials, {w} worker{'s' if w > 1 else ''}",
+                         bench_condition(args.runs, w)))
+    print(f"{'measurement':44s} {'value':>10s}")
     print("-" * 55)
     for name, value in rows:
         print(f"{name:44s} {value:10.1f}")
-    print(f"one core; MUJOCO_GL={os.environ.get('MUJOCO_GL')}; load average {_load()}; "
+    ncores = len(cores) if cores is not None else os.cpu_count()
+    print(f"rates on one core, condition rows on {ncores}; "
+          f"MUJOCO_GL={os.environ.get('MUJOCO_GL')}; load average {_load()}; "
           f"{args.trials} trials, {args.frames} frames per pass, best of {args.repeats}")
 
 

@@ -328,54 +328,72 @@ class ScenePhysics:
         mj, m, d, s = self._mj, self.model, self.data, self.settings
         n = int(gaze_yaws.size)
         K = self.control_steps
-        arm = self.arm_trajectory(cube, theta_u)
         bounds = [int(round(j * K / n)) for j in range(n + 1)]
-        lo, hi = self.yaw_range
         pitch = self.head_pitch_to(cube)
-        d.ctrl[self._pitch_u] = pitch
+        # Every servo reference of the trial is known before it starts (the references do not
+        # depend on the state), so they are laid out first, one row of d.ctrl per control step.
+        ctrl = np.empty((K, m.nu))
+        ctrl[:] = d.ctrl
+        ctrl[:, self._pitch_u] = pitch
+        ctrl[:, self._arm_u] = self.arm_trajectory(cube, theta_u)
+        ctrl[:, self._yaw_u] = self._yaw_references(gaze_yaws, bounds)
         out = np.empty(n)
+        ideal = s.ideal_head
+        camera = s.tracker != "sensor"
+        n_sub = self.n_sub
+        yaw_q, yaw_v, pitch_q, pitch_v = self._yaw_q, self._yaw_v, self._pitch_q, self._pitch_v
+        frames = on_frame is not None and frame_every > 0
+        dctrl, qpos, qvel = d.ctrl, d.qpos, d.qvel
+        step = mj.mj_step
+        contacts = 0
+        for j in range(n):
+            k0, k1 = bounds[j], bounds[j + 1]
+            if ideal and k1 > k0:  # the head is placed on target j at once
+                qpos[yaw_q] = math.radians(float(gaze_yaws[j]))
+                qvel[yaw_v] = 0.0
+                qpos[pitch_q] = pitch
+                qvel[pitch_v] = 0.0
+            for k in range(k0, k1):
+                dctrl[:] = ctrl[k]
+                step(m, d, nstep=n_sub)
+                contacts += d.ncon
+                if frames and (k + 1) % frame_every == 0:
+                    on_frame(k + 1)  # type: ignore[misc]
+            # end of window j: read the sensor
+            if ideal:
+                qpos[yaw_q] = math.radians(float(gaze_yaws[j]))
+                qvel[yaw_v] = 0.0
+            mj.mj_forward(m, d)
+            out[j] = self.camera_yaw() if camera else self.head_yaw()
+        self.contacts += int(contacts)
+        return out
+
+    def _yaw_references(self, gaze_yaws: np.ndarray, bounds: list[int]) -> np.ndarray:
+        """The neck yaw servo's reference (rad) at each control step of a trial.
+
+        Window j shifts from where the reference stood towards target j (clipped to the neck's
+        range) along a minimum-jerk profile of duration ``max(head_min_shift, 1.875 |shift| /
+        head_peak_speed)``; the ideal head's reference is the target itself.
+        """
+        s = self.settings
+        lo, hi = self.yaw_range
         dt = s.control_dt
         speed = math.radians(s.head_peak_speed)
-        start = goal = self._yaw_ref
-        t0 = 0
-        dur = 1.0
-        j = 0
-        ideal = s.ideal_head
-        for k in range(K):
-            if k == bounds[j]:  # a new gaze window: shift towards target j
-                target = math.radians(float(gaze_yaws[j]))
-                if ideal:
-                    d.qpos[self._yaw_q] = target
-                    d.qvel[self._yaw_v] = 0.0
-                    d.qpos[self._pitch_q] = pitch
-                    d.qvel[self._pitch_v] = 0.0
-                    start = goal = min(hi, max(lo, target))
-                else:
-                    start, goal = self._yaw_ref, min(hi, max(lo, target))
-                    dur = max(s.head_min_shift, 1.875 * abs(goal - start) / speed)
-                t0 = k
-            if ideal:
-                ref = goal
+        refs = np.empty(bounds[-1])
+        for j in range(len(bounds) - 1):
+            k0, k1 = bounds[j], bounds[j + 1]
+            if k1 == k0:
+                continue
+            goal = min(hi, max(lo, math.radians(float(gaze_yaws[j]))))
+            if s.ideal_head:
+                refs[k0:k1] = goal
             else:
-                ref = start + (goal - start) * _min_jerk1((k + 1 - t0) * dt / dur)
-            self._yaw_ref = ref
-            d.ctrl[self._yaw_u] = ref
-            d.ctrl[self._arm_u] = arm[k]
-            mj.mj_step(m, d, nstep=self.n_sub)
-            self.contacts += int(d.ncon)
-            if on_frame is not None and frame_every and (k + 1) % frame_every == 0:
-                on_frame(k + 1)
-            if k + 1 == bounds[j + 1]:  # end of window j: read the sensor
-                if ideal:
-                    d.qpos[self._yaw_q] = math.radians(float(gaze_yaws[j]))
-                    d.qvel[self._yaw_v] = 0.0
-                mj.mj_forward(m, d)
-                out[j] = self.head_yaw() if s.tracker == "sensor" else self.camera_yaw()
-                j += 1
-                if j == n:
-                    # remaining control steps (none: the last window ends the trial)
-                    pass
-        return out
+                start = self._yaw_ref
+                dur = max(s.head_min_shift, 1.875 * abs(goal - start) / speed)
+                prof = min_jerk(np.arange(1, k1 - k0 + 1) * dt / dur)
+                refs[k0:k1] = start + (goal - start) * prof
+            self._yaw_ref = float(refs[k1 - 1])
+        return refs
 
     # -- rendering --------------------------------------------------------------------------
     def render(self, camera: str = "overview", width: int = 320, height: int = 240
