@@ -59,6 +59,20 @@ def test_setting_is_validated_and_carried():
         TaskConfig(hp_reward_delta="real")
 
 
+def test_reading_sets_it_and_the_cli_refuses_a_bad_value(capsys):
+    from engagerl.cli import main
+    from engagerl.experiments.configs import get_config
+    from engagerl.experiments.readings import get_reading
+
+    base = get_config("calibrated")
+    assert base.task([5.0]).hp_reward_delta == "estimate"
+    assert get_reading("reward-true-delta").base(base).task([5.0]).hp_reward_delta == "true"
+    assert main(["run", "--model", "kalman-ql", "--runs", "1", "--no-progress", "--task",
+                 "reward_source=headpose,hp_reward_delta=real,blocks=1,block_length=10"]) == 2
+    err = capsys.readouterr().err
+    assert "hp_reward_delta='real'; valid: estimate, true" in err and "Traceback" not in err
+
+
 @pytest.mark.parametrize("delta", ["estimate", "true"])
 def test_batched_kernel_reward_by_hand_from_its_traces(delta):
     """Every step's reward of the batched kernel equals the formula applied to its own traced
