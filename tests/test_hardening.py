@@ -7,7 +7,6 @@ read-only file system (where the machine allows it), write real files with a rea
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import os
 import signal
@@ -19,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from _fs import Tmpfs, fill
 from conftest import load_log
 from engagerl.cli import main
 from engagerl.errors import UsageError
@@ -117,32 +117,16 @@ def test_check_output_helpers(tmp_path):
 
 # -- a read-only and a full file system, for real -------------------------------------------
 
-@contextlib.contextmanager
-def mounted_tmpfs(path: Path, options: str):
-    path.mkdir(parents=True, exist_ok=True)
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(path)],
-                       capture_output=True, text=True)
-    if r.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here ({r.stderr.strip() or 'not root'})")
-    try:
-        yield path
-    finally:
-        subprocess.run(["umount", "-l", str(path)], capture_output=True)
-
-
 @pytest.fixture
 def readonly_dir(tmp_path):
-    with mounted_tmpfs(tmp_path / "ro", "size=1m,ro") as d:
+    with Tmpfs(tmp_path / "ro", "1m", "ro") as d:
         yield d
 
 
 @pytest.fixture
 def full_dir(tmp_path):
-    with mounted_tmpfs(tmp_path / "full", "size=64k") as d:
-        with contextlib.suppress(OSError), open(d / "filler", "wb") as fh:
-            while True:
-                fh.write(b"\0" * 4096)
-                fh.flush()
+    with Tmpfs(tmp_path / "full", "64k") as d:
+        fill(d)
         yield d
 
 
@@ -483,3 +467,22 @@ def test_replay_last_row_has_the_final_sigma(tmp_path, capsys):
     last = float(rows[-1]["sigma"])
     assert np.isfinite(last)
     assert abs(last - log["sigma"][-1]) < 1e-12
+
+
+def test_registered_environments_pass_the_checker():
+    gym = pytest.importorskip("gymnasium")
+    from gymnasium.utils.env_checker import check_env
+
+    from engagerl.envs import ENV_IDS
+
+    for env_id in ENV_IDS:
+        env = gym.make(env_id, blocks=1, block_length=50)
+        check_env(env.unwrapped)
+        env.reset(seed=0)
+        n = 0
+        while True:
+            *_, term, trunc, _ = env.step(env.action_space.sample())
+            n += 1
+            if term or trunc:
+                break
+        assert n == 50, env_id

@@ -541,11 +541,8 @@ def _loop(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star, W, vec, sc, 
     sigma_trend = opts[O_SIGMA_TREND] != 0
     select_rule = opts[O_SELECT]
     need_arms = opts[O_NEED_ARMS] != 0
-    eps_decay = p[P_EPS_DECAY]
-    eps_min = p[P_EPS_MIN]
-    d_arm = p[P_BANDIT_DISCOUNT]
-    ucb_c = p[P_UCB_C]
-    ts_scale = p[P_TS_SCALE]
+    # (The baselines' other parameters are read from p where they are used: fewer live
+    # values in the loop of the seven original models.)
     win = int(p[P_WINDOW]) if select_rule == SEL_SWUCB else 0
     if vec.shape[0] < o_buf + 2 * win:
         raise ValueError("the state has no room for the SW-UCB window (kernel.window_slots)")
@@ -601,7 +598,8 @@ def _loop(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star, W, vec, sc, 
                     h = vec[o_h + j_theta]
                 e_new = engagement_step(e, a == a_opt, h, eta1, eta2, e_min, e_max)
                 if headpose:
-                    e_hat, r = headpose_respond(hrng, tvl, a, theta, a_opt, mu_opt, e_hat)
+                    e_hat, r = headpose_respond(hrng, tvl, a, theta, a_opt, mu_opt, e_hat, e,
+                                                e_new)
                 else:
                     r = reward(e_new, e, lam, e_min, e_max)
                     e_hat = e_new
@@ -633,7 +631,7 @@ def _loop(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star, W, vec, sc, 
                     vec[o_buf + win + slot] = r
                 else:  # discounted: every arm's statistics decay by the discount
                     for j in range(3 * A):
-                        vec[o_arm + j] *= d_arm
+                        vec[o_arm + j] *= p[P_BANDIT_DISCOUNT]
                 vec[o_arm + a] += 1.0
                 vec[o_arm + A + a] += r
                 vec[o_arm + 2 * A + a] += r * r
@@ -746,11 +744,11 @@ def _loop(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star, W, vec, sc, 
                 a = rec_a[t + 2]
         else:
             a, beta, explore, key = select_baseline(
-                vec, o_q, o_w, o_arm, A, select_rule, eps_scale, eps_min, ucb_c, ts_scale,
-                win, arm_t, key, draw, rec_a, t, a)
+                vec, o_q, o_w, o_arm, A, select_rule, eps_scale, p[P_EPS_MIN], p[P_UCB_C],
+                p[P_TS_SCALE], win, arm_t, key, draw, rec_a, t, a)
             total = 1.0
             if select_rule == SEL_EPSILON:
-                eps_scale *= eps_decay
+                eps_scale *= p[P_EPS_DECAY]
         # Its exploration width (docs/model.md#the-seven-models), floored at 0.1.
         if sigma_rule == S_FIXED:
             sigma = sigma_fixed
@@ -939,7 +937,7 @@ def drive_task(opts, tv, rec_a, rec_theta, a_star, mu_star, seed, run, e_out, r_
                                 tv[T_EMIN], tv[T_EMAX])
         if opts[O_HEADPOSE]:
             e_hat, r = headpose_respond(hrng, tv, rec_a[t], theta, a_star[t - 1],
-                                        mu_star[t - 1], e_hat)
+                                        mu_star[t - 1], e_hat, e, e_new)
         else:
             r = reward(e_new, e, tv[T_LAM], tv[T_EMIN], tv[T_EMAX])
         e = e_new

@@ -84,10 +84,12 @@ def markdown(cmp: Comparison, command: str) -> str:
         better = [r["agent"] for r in sub if r["p_ci_low"] > 0.5]
         worse = [r["agent"] for r in sub if r["p_ci_high"] < 0.5]
         tied = [r["agent"] for r in sub if r["p_ci_low"] <= 0.5 <= r["p_ci_high"]]
+        few = [r["agent"] for r in sub if not math.isfinite(r["p_ci_low"])]
         lines.append(f"* **{protocol}**: meta better than {', '.join(better) or 'none'}; "
                      f"worse than {', '.join(worse) or 'none'}; not distinguishable from "
                      f"{', '.join(tied) or 'none'} (P(meta > X) interval on either side of 0.5 "
-                     "or containing it).")
+                     "or containing it)"
+                     + (f"; too few runs for an interval: {', '.join(few)}." if few else "."))
     lines.append("")
     imp = cmp.results.get("headpose-impulse", {})
     if imp:
@@ -161,8 +163,9 @@ def plot_curves(cmp: Comparison, path: Path) -> None:
         ax.set_ylabel("engagement")
         ax.set_xlabel("step" if protocol == "tcds" else "trial")
         ax.set_ylim(0, 10.2)
-    axes[0, 0].legend(ncol=5, fontsize=7, loc="lower right")
-    fig.tight_layout()
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="upper center", ncol=7, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.35 / len(protocols)))
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=90)
     plt.close(fig)
@@ -190,8 +193,9 @@ def plot_profiles(cmp: Comparison, path: Path) -> None:
         ax.set_xlabel("tau (run's mean engagement)")
         ax.set_ylabel("share of runs > tau")
         ax.set_ylim(-0.02, 1.02)
-    axes[0, 0].legend(fontsize=7)
-    fig.tight_layout()
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="center right", fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0, 0.87, 1))
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=90)
     plt.close(fig)
