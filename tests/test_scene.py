@@ -409,10 +409,12 @@ def _descendants(pid: int) -> set[int]:
     todo = [pid]
     while todo:
         p = todo.pop()
-        try:
-            kids = Path(f"/proc/{p}/task/{p}/children").read_text().split()
-        except OSError:
-            continue
+        kids = []
+        for task in Path(f"/proc/{p}/task").glob("*"):  # children of every thread
+            try:
+                kids += (task / "children").read_text().split()
+            except OSError:
+                continue
         for k in map(int, kids):
             if k not in out:
                 out.add(k)
@@ -429,17 +431,23 @@ def _alive(pid: int) -> bool:
 
 
 @pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="reads /proc (Linux)")
-@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
-def test_tables_workers_stop_on_sigterm_and_ctrl_c_leaving_no_process(tmp_path, sig):
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT", "SIGKILL"])
+def test_tables_workers_stop_on_a_signal_leaving_no_process(tmp_path, sig):
+    # Runs made long (12 s trials: each run takes tens of seconds), so a command that waited
+    # for its workers' runs to finish would take far longer than the 10 s allowed below.
+    # SIGKILL: the command cannot clean up; the kernel kills its workers (PR_SET_PDEATHSIG).
+    import os
     import signal
     import subprocess
     import sys
     import time
 
     out = tmp_path / "t"
+    log = (tmp_path / "stderr").open("wb")  # a file, not a pipe: an orphan could hold a pipe
     proc = subprocess.Popen([sys.executable, "-c", CLI, "scene", "--tables", "--runs",
-                             "50", "--workers", "2", "--no-progress", "--out", str(out)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                             "50", "--workers", "2", "--scene", "trial_duration=12",
+                             "--no-progress", "--out", str(out)],
+                            stdout=subprocess.DEVNULL, stderr=log)
     try:
         deadline = time.monotonic() + 60
         kids: set[int] = set()
@@ -452,15 +460,21 @@ def test_tables_workers_stop_on_sigterm_and_ctrl_c_leaving_no_process(tmp_path, 
         time.sleep(1.0)  # the workers are computing
         kids |= _descendants(proc.pid)
         proc.send_signal(getattr(signal, sig))
-        _, err = proc.communicate(timeout=30)
+        proc.wait(timeout=10)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    assert proc.returncode == (143 if sig == "SIGTERM" else 130), err.decode()[-2000:]
+        log.close()
+    err = (tmp_path / "stderr").read_bytes()
+    expected = {"SIGTERM": 143, "SIGINT": 130, "SIGKILL": -signal.SIGKILL}[sig]
+    assert proc.returncode == expected, err.decode()[-2000:]
     assert b"Traceback" not in err, err.decode()[-2000:]
     deadline = time.monotonic() + 10
     while time.monotonic() < deadline and any(_alive(k) for k in kids):
         time.sleep(0.1)
-    assert not [k for k in kids if _alive(k)], "worker processes outlived the command"
+    left = [k for k in kids if _alive(k)]
+    for k in left:  # leave nothing behind when the test fails
+        os.kill(k, signal.SIGKILL)
+    assert not left, f"worker processes outlived the command: {left}"
     assert not (out / "tables.md").exists() and not (out / "tables.json").exists()
