@@ -39,6 +39,7 @@ same estimator for real yaw samples (degrees), for a robot with a head-pose trac
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -166,9 +167,11 @@ def chi2_cdf(x: float, dof: int) -> float:
     return min(1.0, max(0.0, p))
 
 
+@functools.lru_cache(maxsize=256)
 def chi2_ppf(q: float, dof: int) -> float:
     """The `q` quantile of chi-square with `dof` degrees of freedom (bisection on
-    :func:`chi2_cdf` to about 1e-12 relative)."""
+    :func:`chi2_cdf` to about 1e-12 relative). Cached: an estimator asks for the same two
+    quantiles every trial."""
     if not 0.0 < q < 1.0:
         raise ValueError("q must lie in (0, 1)")
     lo, hi = 0.0, max(1.0, 2.0 * dof)
