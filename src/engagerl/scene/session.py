@@ -191,31 +191,6 @@ def _impulse_run(model: str, exp: HeadposeExperiment, durations: Sequence[int], 
     return out
 
 
-def _stop_workers(pool: Any, *, graceful: bool) -> None:
-    """Shut a process pool down; on an interrupt its workers are terminated, then killed.
-
-    No worker outlives this call (and none outlives the parent: PR_SET_PDEATHSIG in
-    :func:`engagerl.sweep.executors._worker_init`).
-    """
-    import time
-
-    procs = list((getattr(pool, "_processes", None) or {}).values())
-    if graceful:
-        pool.shutdown(wait=True, cancel_futures=True)
-        return
-    pool.shutdown(wait=False, cancel_futures=True)
-    for p in procs:
-        if p.is_alive():
-            p.terminate()
-    deadline = time.monotonic() + 2.0
-    for p in procs:
-        p.join(max(0.0, deadline - time.monotonic()))
-    for p in procs:
-        if p.is_alive():
-            p.kill()
-            p.join(1.0)
-
-
 def _runs_in_workers(job: Callable[..., Any], args: tuple[Any, ...], runs: int, workers: int
                      ) -> Iterator[tuple[int, Any]]:
     """(run, job(*args, run)) for every run, in the order they finish, from worker processes.
@@ -227,10 +202,10 @@ def _runs_in_workers(job: Callable[..., Any], args: tuple[Any, ...], runs: int, 
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
-    from engagerl.sweep.executors import _worker_init
+    from engagerl.workers import stop_pool, worker_init
 
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                               initializer=_worker_init, initargs=(os.getpid(),))
+                               initializer=worker_init, initargs=(os.getpid(),))
     graceful = False
     try:
         pending = {pool.submit(job, *args, r): r for r in range(runs)}
@@ -246,7 +221,7 @@ def _runs_in_workers(job: Callable[..., Any], args: tuple[Any, ...], runs: int, 
                 yield r, res
         graceful = True
     finally:
-        _stop_workers(pool, graceful=graceful)
+        stop_pool(pool, graceful=graceful)
 
 
 def scene_impulses(exp: HeadposeExperiment, durations: Sequence[int], *, runs: int, seed: int,

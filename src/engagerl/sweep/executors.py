@@ -30,6 +30,7 @@ import numpy as np
 from engagerl import __version__
 from engagerl.errors import UsageError
 from engagerl.sweep.plan import WorkUnit
+from engagerl.workers import stop_pool, worker_init
 
 
 @dataclass(frozen=True)
@@ -125,51 +126,6 @@ class InProcessExecutor:
         pass
 
 
-_PR_SET_PDEATHSIG = 1  # linux/prctl.h
-
-
-def _die_with_parent(parent: int) -> None:
-    """Make this worker exit when the sweep process `parent` is gone, however it ended.
-
-    On Linux the kernel sends SIGKILL the moment the parent dies (prctl PR_SET_PDEATHSIG;
-    a kernel running in numba holds the GIL, so no Python thread could notice in time).
-    Elsewhere a watchdog thread checks the parent once a second.
-    """
-    import sys
-
-    if sys.platform.startswith("linux"):
-        try:
-            import ctypes
-
-            libc = ctypes.CDLL(None, use_errno=True)
-            if libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0) == 0:
-                if os.getppid() != parent:  # it died before the call
-                    os._exit(1)
-                return
-        except (OSError, AttributeError):  # pragma: no cover - no usable libc
-            pass
-
-    def watch() -> None:  # pragma: no cover - non-Linux fallback
-        import time
-
-        while os.getppid() == parent:
-            time.sleep(1.0)
-        os._exit(1)
-
-    threading.Thread(target=watch, name="engagerl-parent-watch", daemon=True).start()
-
-
-def _worker_init(parent: int) -> None:
-    # The sweep process handles Ctrl-C (a terminal sends SIGINT to the whole process group)
-    # and stops the workers itself; SIGTERM keeps its default action (exit).
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    _die_with_parent(parent)
-    import numba
-
-    numba.set_num_threads(1)
-
-
 def _exit_text(code: int | None) -> str:
     if code is None:
         return "still running"
@@ -212,7 +168,7 @@ class LocalExecutor:
         import multiprocessing as mp
 
         return ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context("spawn"),
-                                   initializer=_worker_init, initargs=(os.getpid(),))
+                                   initializer=worker_init, initargs=(os.getpid(),))
 
     def _remember_processes(self, pool: ProcessPoolExecutor) -> None:
         self._procs.update(getattr(pool, "_processes", None) or {})
@@ -303,21 +259,7 @@ class LocalExecutor:
         return out
 
     def _stop_pool(self, pool: ProcessPoolExecutor, *, graceful: bool) -> None:
-        procs = list({**self._procs, **(getattr(pool, "_processes", None) or {})}.values())
-        if graceful:
-            pool.shutdown(wait=True, cancel_futures=True)
-            return
-        pool.shutdown(wait=False, cancel_futures=True)
-        for p in procs:
-            if p.is_alive():
-                p.terminate()
-        deadline = time.monotonic() + 2.0
-        for p in procs:
-            p.join(max(0.0, deadline - time.monotonic()))
-        for p in procs:
-            if p.is_alive():
-                p.kill()
-                p.join(1.0)
+        stop_pool(pool, graceful=graceful, procs=self._procs.values())
 
     def close(self) -> None:
         """Stop the workers: at once when chunks are still in flight (an interrupt), after
