@@ -32,6 +32,7 @@ import hmac
 import json
 import math
 from collections.abc import AsyncIterator, Awaitable, Callable, MutableMapping
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from importlib import resources
 from typing import Annotated, Any, Literal
@@ -58,6 +59,9 @@ from engagerl.serve.sessions import (
     resolve_config,
 )
 
+LEARN_WORKERS = 8
+"""threads of the executor that runs learns (each holds the GIL for about 0.1 ms and waits
+on fdatasync, which releases it; fewer threads than anyio's 40 contend less for the GIL)"""
 MAX_BODY = 64 * 1024
 """default request body limit (bytes); ``--max-body``"""
 MAX_YAWS = 2000
@@ -265,7 +269,13 @@ def create_app(store: SessionStore, *, token: str | None = None, max_body: int =
     ``token``: required bearer token (None: no check, for loopback). ``allowed_hosts``: the
     Host header values accepted (DNS-rebinding guard; None: any)."""
     hub = Hub()
-    store.on_trial = lambda s, t: hub.publish(_trial_event(s, t))
+    learners = ThreadPoolExecutor(LEARN_WORKERS, thread_name_prefix="engagerl-learn")
+
+    def on_trial(s: Session, t: Trial) -> None:
+        if hub.watched.get(s.id):  # the event is built only for a session someone watches
+            hub.publish(_trial_event(s, t))
+
+    store.on_trial = on_trial
     store.on_change = lambda what, s: hub.publish(
         {"type": "session", "event": what, "id": s.id, "session": s.summary()})
 
@@ -339,7 +349,7 @@ def create_app(store: SessionStore, *, token: str | None = None, max_body: int =
                                        if math.isfinite(t.e_hat_low) else None),
                         "beta": t.beta, "sigma": t.sigma}
 
-        return JSONResponse(await run_in_threadpool(work))
+        return JSONResponse(await asyncio.get_running_loop().run_in_executor(learners, work))
 
     async def trials(request: Request) -> Response:
         s = session_of(request)
@@ -450,8 +460,11 @@ def create_app(store: SessionStore, *, token: str | None = None, max_body: int =
     @contextlib.asynccontextmanager
     async def lifespan(app: Starlette) -> AsyncIterator[None]:
         hub.loop = asyncio.get_running_loop()
-        yield
-        hub.loop = None
+        try:
+            yield
+        finally:
+            hub.loop = None
+            learners.shutdown(wait=True)
 
     sid = "{sid:str}"
     routes = [

@@ -17,6 +17,8 @@ from pathlib import Path
 from engagerl.errors import UsageError
 
 DEFAULT_HOST = "127.0.0.1"
+SWITCH_INTERVAL = 0.0005
+"""seconds a thread may hold the GIL while another waits (sys.setswitchinterval; default 0.005)"""
 DEFAULT_PORT = 8750
 LOOPBACK_NAMES = ("localhost",)
 
@@ -133,6 +135,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
         config = uvicorn.Config(app, log_level="warning", access_log=False,
                                 timeout_graceful_shutdown=5, lifespan="on")
         server = uvicorn.Server(config)
+        # A learn's worker thread, back from fdatasync, waits for the GIL while the event
+        # loop parses other requests: at most this long instead of Python's default 5 ms,
+        # which set the p99 latency under load (benchmarks/bench_serve.py).
+        sys.setswitchinterval(SWITCH_INTERVAL)
         server.run(sockets=[sock])
     print("engagerl serve: stopped; sessions saved", file=sys.stderr, flush=True)
     return 0
