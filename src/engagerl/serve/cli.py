@@ -7,6 +7,7 @@ without the ``serve`` extra; the command itself then says in one line what to in
 from __future__ import annotations
 
 import argparse
+import gc
 import ipaddress
 import os
 import socket
@@ -139,6 +140,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
         # loop parses other requests: at most this long instead of Python's default 5 ms,
         # which set the p99 latency under load (benchmarks/bench_serve.py).
         sys.setswitchinterval(SWITCH_INTERVAL)
+        # What is loaded by now (numba, the kernel, the sessions) lives as long as the server:
+        # out of the garbage collector's scans, a full collection pauses the loop far less.
+        gc.freeze()
         server.run(sockets=[sock])
     print("engagerl serve: stopped; sessions saved", file=sys.stderr, flush=True)
     return 0
