@@ -137,8 +137,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
                                 timeout_graceful_shutdown=5, lifespan="on")
         server = uvicorn.Server(config)
         # A learn's worker thread, back from fdatasync, waits for the GIL while the event
-        # loop parses other requests: at most this long instead of Python's default 5 ms,
-        # which set the p99 latency under load (benchmarks/bench_serve.py).
+        # loop parses other requests: at most this long instead of Python's default 5 ms
+        # (benchmarks/bench_serve.py; docs/robot.md, "Load, measured").
         sys.setswitchinterval(SWITCH_INTERVAL)
         # What is loaded by now (numba, the kernel, the sessions) lives as long as the server:
         # out of the garbage collector's scans, a full collection pauses the loop far less.
