@@ -102,6 +102,7 @@ def test_reproduce_quick(tmp_path, capsys):
     report = _check_outputs(out)
     assert "--quick" in report
     assert "the calibration's targets" in report and "C3 and the published code" in report
+    assert "none reaches Table IV >= 7/10" in report  # the readings' verdict, in one sentence
     # every figure has a one-line caption saying how many runs it shows
     for label in ("Fig. 1", "Fig. 3", "Fig. 4", "Fig. 5", "Fig. 6"):
         caption = report.split(f"### {label}\n", 1)[1].split("\n\n")[1]

@@ -110,6 +110,9 @@ def render(inp: ReportInputs) -> str:
             f"In this reproduction (seed {inp.seed}): {score.hits}/{score.cells} means inside "
             f"the paper's IQR (normalised distance {score.distance:.3f}); `--seeds` shows how "
             "much of that is the seed.", "",
+            "Other readings of the paper's Section III.B, each calibrated with one budget and "
+            "scored on held-out seeds (`engagerl readings`; `docs/reproduction.md`, Readings): "
+            "none reaches Table IV >= 7/10 with >= 34/40 cells in all.", "",
         ]
     else:
         lines += ["No setting of this configuration was fitted.", ""]
