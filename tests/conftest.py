@@ -26,3 +26,16 @@ def exp41() -> dict[str, np.ndarray]:
 @pytest.fixture(scope="session")
 def data_dir() -> Path:
     return DATA
+
+
+def run_episode(env, agent, seed) -> np.ndarray:
+    """Engagement of a Gymnasium episode driven by an OnlineAgent (env actions are 0-based)."""
+    obs, info = env.reset(seed=seed)
+    d = agent.act(obs)
+    es = [info["engagement"]]
+    while True:
+        obs, r, term, trunc, info = env.step((d.action - 1, np.array([d.param], np.float32)))
+        es.append(info["engagement"])
+        if term or trunc:
+            return np.array(es)
+        d = agent.learn(r, obs)

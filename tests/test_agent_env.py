@@ -8,23 +8,12 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import engagerl.envs  # noqa: F401  (registers engagerl/TCDS-v0)
+from conftest import run_episode
 from engagerl.agent import OnlineAgent
 from engagerl.engine import AgentOptions, simulate
 from engagerl.errors import UsageError
 from engagerl.models import preset_params
 from engagerl.task import TaskConfig
-
-
-def _episode(env, agent, seed):
-    obs, info = env.reset(seed=seed)
-    d = agent.act(obs)
-    es = [info["engagement"]]
-    while True:
-        obs, r, term, trunc, info = env.step((d.action - 1, np.array([d.param], np.float32)))
-        es.append(info["engagement"])
-        if term or trunc:
-            return np.array(es)
-        d = agent.learn(r, obs)
 
 
 def test_env_passes_checker():
@@ -37,13 +26,13 @@ def test_online_agent_in_env_equals_batched_run(model):
     # task); the online agent recomputes them from the features: both must agree exactly.
     task = TaskConfig(blocks=2, block_length=500)
     env = gym.make("engagerl/TCDS-v0", task=task)
-    es = _episode(env, OnlineAgent(model, preset="tcds-best", seed=5), seed=0)
+    es = run_episode(env, OnlineAgent(model, preset="tcds-best", seed=5), seed=0)
     batch = simulate(model, preset_params(model, "tcds-best"), runs=1, seed=5, task=task,
                      trace=True)
     assert batch.trace is not None
     np.testing.assert_array_equal(es, batch.trace["engagement"][0])
     # same seed, same rollout
-    es2 = _episode(env, OnlineAgent(model, preset="tcds-best", seed=5), seed=0)
+    es2 = run_episode(env, OnlineAgent(model, preset="tcds-best", seed=5), seed=0)
     np.testing.assert_array_equal(es, es2)
 
 
@@ -51,7 +40,7 @@ def test_online_agent_sigma_trend_equals_batched_run():
     # The seed paper's Eq. 8 sigma rule, in the robot's loop and in the batch.
     task = TaskConfig(blocks=2, block_length=300)
     env = gym.make("engagerl/TCDS-v0", task=task)
-    es = _episode(env, OnlineAgent("meta", preset="tcds-best", seed=3, sigma_trend=True), 0)
+    es = run_episode(env, OnlineAgent("meta", preset="tcds-best", seed=3, sigma_trend=True), 0)
     batch = simulate("meta", preset_params("meta", "tcds-best"), runs=1, seed=3, task=task,
                      trace=True, agent=AgentOptions(sigma_trend=True))
     assert batch.trace is not None

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import engagerl.envs  # noqa: F401  (registers engagerl/TCDS-v0)
+from conftest import run_episode
 from engagerl import kernel
 from engagerl.agent import OnlineAgent
 from engagerl.engine import replay_log, simulate
@@ -180,25 +181,13 @@ def test_epsilon_schedule_and_greedy_choice():
     assert abs(np.mean(cont.trace["action"] == 1) - 1 / 6) < 0.02
 
 
-def _episode(env, agent, seed):
-    obs, info = env.reset(seed=seed)
-    d = agent.act(obs)
-    es = [info["engagement"]]
-    while True:
-        obs, r, term, trunc, info = env.step((d.action - 1, np.array([d.param], np.float32)))
-        es.append(info["engagement"])
-        if term or trunc:
-            return np.array(es)
-        d = agent.learn(r, obs)
-
-
 @pytest.mark.parametrize("model", BASELINES)
 def test_online_agent_in_env_equals_batched_run(model):
     # Grid sampling: the environment's float32 action holds every grid value exactly.
     task = TaskConfig(blocks=2, block_length=300)
     env = gym.make("engagerl/TCDS-v0", task=task)
     agent = OnlineAgent(model, preset="tuned", seed=5)
-    es = _episode(env, agent, seed=0)
+    es = run_episode(env, agent, seed=0)
     batch = simulate(model, preset_params(model, "tuned"), runs=1, seed=5, task=task,
                      trace=True)
     assert batch.trace is not None

@@ -6,9 +6,8 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 
-from engagerl.envs.tcds import TCDS_FEATURES
+from engagerl.envs.tcds import TCDS_FEATURES, feature_space, hybrid_action_space
 from engagerl.errors import UsageError
 from engagerl.headpose import headpose_respond
 from engagerl.rng import new_state
@@ -66,11 +65,8 @@ class HeadposeEnv(gym.Env[np.ndarray, tuple[int, np.ndarray]]):
             raise UsageError(f"unknown task setting for the head-pose task: {exc}") from None
         self.task = base
         self.snap_to_grid = snap_to_grid
-        self.action_space: spaces.Tuple = spaces.Tuple((
-            spaces.Discrete(base.n_actions),
-            spaces.Box(base.param_min, base.param_max, shape=(1,), dtype=np.float32),
-        ))
-        self.observation_space = spaces.Box(0.0, 1.0, shape=(5,), dtype=np.float32)
+        self.action_space = hybrid_action_space(base)
+        self.observation_space = feature_space()
         self._a_star, self._mu_star = base.schedule_arrays()
         self._tv = base.vector()
         self.person_key = 0

@@ -14,6 +14,20 @@ from engagerl.task import TaskConfig, engagement_step, reengagement, reward
 TCDS_FEATURES = np.array([0.0, 1.0, 1.0, 0.0, 0.0], dtype=np.float32)
 
 
+def hybrid_action_space(task: TaskConfig) -> spaces.Tuple:
+    """Tuple(Discrete(n_actions), Box(param_min, param_max, (1,))): which object, and the
+    movement's parameter (shared by the task's environments)."""
+    return spaces.Tuple((
+        spaces.Discrete(task.n_actions),
+        spaces.Box(task.param_min, task.param_max, shape=(1,), dtype=np.float32),
+    ))
+
+
+def feature_space() -> spaces.Box:
+    """The single state's feature vector [0, 1, 1, 0, 0] of the original."""
+    return spaces.Box(0.0, 1.0, shape=(len(TCDS_FEATURES),), dtype=np.float32)
+
+
 class TCDSEnv(gym.Env[np.ndarray, tuple[int, np.ndarray]]):
     """A simulated person whose engagement rewards the robot (Khamassi et al., TCDS 2018).
 
@@ -78,11 +92,8 @@ class TCDSEnv(gym.Env[np.ndarray, tuple[int, np.ndarray]]):
                              "'engagement'")
         self.task = base
         self.snap_to_grid = snap_to_grid
-        self.action_space: spaces.Tuple = spaces.Tuple((
-            spaces.Discrete(base.n_actions),
-            spaces.Box(base.param_min, base.param_max, shape=(1,), dtype=np.float32),
-        ))
-        self.observation_space = spaces.Box(0.0, 1.0, shape=(5,), dtype=np.float32)
+        self.action_space = hybrid_action_space(base)
+        self.observation_space = feature_space()
         self._a_star, self._mu_star = base.schedule_arrays()
         self._t = 0
         self._e = base.e0
