@@ -316,8 +316,11 @@ def test_a_worker_that_keeps_dying_stops_the_sweep_in_one_line(tmp_path):
     finally:
         stop.set()
     msg = str(err.value)
-    assert "\n" not in msg and "died (killed by SIGKILL) 3 times while settings" in msg
-    assert len(notes) == 2 and all("a worker process died (killed by SIGKILL)" in n
+    # The cause is read from the dead worker's exit status; when the broken pool has already
+    # dropped that process object it reads "cause unknown" (a race seen once in five CI runs).
+    causes = ("(killed by SIGKILL)", "(cause unknown)")
+    assert "\n" not in msg and any(f"died {c} 3 times while settings" in msg for c in causes)
+    assert len(notes) == 2 and all(any(f"a worker process died {c}" in n for c in causes)
                                    for n in notes)
     assert isinstance(err.value, UsageError)  # the command line prints it as one line
 

@@ -241,7 +241,7 @@ class LocalExecutor:
         """How the pool's dead workers ended (the first abnormal exit)."""
         if self._pool is not None:
             self._remember_processes(self._pool)
-        deadline = time.monotonic() + 1.0  # the broken pool is reaping its processes
+        deadline = time.monotonic() + 3.0  # the broken pool is reaping its processes
         for p in self._procs.values():
             if p.exitcode is None:
                 p.join(max(0.0, deadline - time.monotonic()))
