@@ -294,6 +294,33 @@ def test_restart_continues_exactly(state_dir, snapshot_every):
         close_client(store, client)
 
 
+def test_restart_removes_a_snapshot_temporary_left_by_a_crash(state_dir):
+    """A snapshot interrupted by ``kill -9`` leaves ``.agent.json.<pid>-<hex>.tmp``: the next
+    start removes it (its writer is dead, it was never renamed), and keeps files not ours."""
+    import subprocess
+
+    store, client = open_client(state_dir)
+    sid = create(client, model="meta", seed=3)["id"]
+    learn(client, sid, reward=1.0)
+    close_client(store, client)
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    sdir = state_dir / "sessions" / sid
+    crashed = sdir / f".agent.json.{dead.pid}-0badf00d.tmp"
+    crashed.write_text('{"partial')
+    alive = sdir / f".agent.json.{os.getpid()}-0badf00d.tmp"  # a live writer's: not stale
+    alive.write_text("{}")
+    foreign = sdir / "notes.txt.tmp"
+    foreign.write_text("mine")
+    store, client = open_client(state_dir)
+    try:
+        assert client.get(f"/sessions/{sid}").json()["step"] == 1
+        assert not crashed.exists()
+        assert alive.exists() and foreign.exists()
+    finally:
+        close_client(store, client)
+
+
 def test_learn_is_answered_after_its_log_line_is_synced(api, monkeypatch):
     """The reply to a learn comes after the fdatasync of a log holding that step's line."""
     import engagerl.sessionlog as sessionlog

@@ -43,7 +43,7 @@ from typing import Any
 from engagerl.agent import Decision, OnlineAgent
 from engagerl.errors import UsageError
 from engagerl.headpose import EngagementEstimator
-from engagerl.io import DirLock, atomic_open, fsync_dir
+from engagerl.io import DirLock, atomic_open, fsync_dir, stale_temp_files
 from engagerl.sessionlog import SessionLog, agent_record, read_session_log
 from engagerl.task import TaskConfig
 from engagerl.task import reward as task_reward
@@ -452,6 +452,10 @@ def _load_session(directory: Path, snapshot_every: int) -> Session:
         raise UsageError(f"{directory / 'session.json'} is not a session file of version "
                          f"{SESSION_VERSION}")
     cfg = SessionConfig.from_json(meta["config"])
+    # A snapshot that a crash interrupted: its temporary file was never renamed, never relied on.
+    for tmp in stale_temp_files(directory):
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
     # Open (and so recover: a partial last line is cut) the log before reading it.
     log = SessionLog(directory / "log.csv")
     try:
