@@ -118,14 +118,39 @@ def test_d_ts_decisions_equal_a_python_reference():
     key = int(new_state(9, 0)[0])  # the agent's stream
     mask = 2**64 - 1
 
-    def uniform() -> float:  # SplitMix64 in plain Python (engagerl.rng)
+    def word() -> int:  # SplitMix64 in plain Python (engagerl.rng)
         nonlocal key
         key = (key + int(GOLDEN)) & mask
         z = key
         z = ((z ^ (z >> 30)) * 0xBF58476D1CE4E5B9) & mask
         z = ((z ^ (z >> 27)) * 0x94D049BB133111EB) & mask
-        z ^= z >> 31
-        return ((z >> 11) + 0.5) * 2.0**-53
+        return z ^ (z >> 31)
+
+    def uniform() -> float:
+        return ((word() >> 11) + 0.5) * 2.0**-53
+
+    # Marsaglia & Tsang's ziggurat, 256 layers, its edges built here from R and V.
+    r, v = 3.6541528853610088, 0.00492867323399
+    xs = [v / math.exp(-r * r / 2), r]
+    while len(xs) < 256:
+        xs.append(math.sqrt(-2 * math.log(v / xs[-1] + math.exp(-xs[-1] ** 2 / 2))))
+    xs.append(0.0)
+    fs = [math.exp(-x * x / 2) for x in xs]
+
+    def normal() -> float:
+        while True:
+            w = word()
+            i, sign = w & 255, -1.0 if w >> 8 & 1 else 1.0
+            x = (w >> 11) * 2.0**-53 * xs[i]
+            if x < xs[i + 1]:
+                return sign * x
+            if i == 0:
+                while True:
+                    xx, yy = -math.log(uniform()) / r, -math.log(uniform())
+                    if 2 * yy > xx * xx:
+                        return sign * (r + xx)
+            if fs[i + 1] + uniform() * (fs[i] - fs[i + 1]) < math.exp(-x * x / 2):
+                return sign * x
 
     N, S = np.zeros(A), np.zeros(A)
     for t in range(200 + 1):
@@ -134,15 +159,41 @@ def test_d_ts_decisions_equal_a_python_reference():
             N, S = disc * N, disc * S
             N[a] += 1.0
             S[a] += r
-        z = []
-        for _ in range(A // 2):
-            u1, u2 = uniform(), uniform()
-            z += [math.sqrt(-2 * math.log(u1)) * math.cos(2 * math.pi * u2),
-                  math.sqrt(-2 * math.log(u1)) * math.sin(2 * math.pi * u2)]
+        z = [normal() for _ in range(A)]
         sample = S / (N + 1) + s * np.array(z) / np.sqrt(N + 1)
         assert acts[t] == int(np.argmax(sample)), t
         uniform()  # the grid draw of the parameter
     assert np.bincount(acts[100:150], minlength=A).argmax() == 2
+
+
+def test_ziggurat_normal_is_standard_normal():
+    """10^6 draws of rng.zig_normal: the KS distance to N(0, 1), the moments, the mass of
+    each part of the ziggurat (layers, wedges, the tail beyond R) as the normal's."""
+    import numba
+    from scipy import stats
+
+    from engagerl.rng import ZIG_R, zig_normal
+
+    @numba.njit
+    def draws(n, key):
+        out = np.empty(n)
+        for k in range(n):
+            out[k], key = zig_normal(key)
+        return out
+
+    n = 10**6
+    z = draws(n, np.uint64(20261215))
+    # Sampling sd: mean 1/sqrt(n) = 1e-3; variance sqrt(2/n) = 1.4e-3; kurtosis sqrt(24/n).
+    assert abs(z.mean()) < 5e-3
+    assert abs(z.var() - 1.0) < 7e-3
+    assert abs(stats.kurtosis(z)) < 0.025
+    assert stats.kstest(z, "norm").pvalue > 1e-4
+    tail = float(np.mean(np.abs(z) > ZIG_R))  # 2.6e-4 expected: 258 +- 16 of 10^6
+    assert abs(tail - 2 * stats.norm.sf(ZIG_R)) < 5 * math.sqrt(2.6e-4 / n)
+    assert np.abs(z).max() > ZIG_R  # the tail branch ran
+    # Symmetric, and each sign's quantiles those of the normal.
+    for q in (0.01, 0.1, 0.5, 0.9, 0.99):
+        assert abs(np.quantile(z, q) - stats.norm.ppf(q)) < 0.02
 
 
 def test_epsilon_schedule_and_greedy_choice():

@@ -50,7 +50,7 @@ from engagerl.models import (
     V_KALMAN_UNCERTAINTY,
     V_Q_SIGMA2,
 )
-from engagerl.rng import GOLDEN, mix64, stream_key, to_unit
+from engagerl.rng import GOLDEN, mix64, stream_key, to_unit, zig_normal
 from engagerl.task import (
     T_E0,
     T_EMAX,
@@ -376,7 +376,7 @@ def select_baseline(vec, o_q, o_w, o_arm, A, rule, eps_scale, eps_min, ucb_c, ts
       S_j / N_j + c sqrt(log n / N_j), n = sum_j N_j (discounted) or min(t, tau) (window).
     * D-TS (after Raj & Kalyani 2017, with Gaussian posteriors): the maximum of one draw per
       arm from N(S_j / (N_j + 1), s^2 / (N_j + 1)) (discounted statistics, a prior of one
-      pseudo-observation at 0).
+      pseudo-observation at 0); the normals come from :func:`engagerl.rng.zig_normal`.
     ``vec[o_w:]`` gets the action's probabilities where they are known (epsilon-greedy), else
     a one-hot vector on the chosen action.
     """
@@ -407,19 +407,8 @@ def select_baseline(vec, o_q, o_w, o_arm, A, rule, eps_scale, eps_min, ucb_c, ts
         g = 0
         if draw:
             best = -np.inf
-            rad = 0.0
-            ang = 0.0
             for j in range(A):
-                if j % 2 == 0:  # Box-Muller: one pair of normals for two arms
-                    key += GOLDEN
-                    u1 = to_unit(mix64(key))
-                    key += GOLDEN
-                    u2 = to_unit(mix64(key))
-                    rad = math.sqrt(-2.0 * math.log(u1))
-                    ang = 2.0 * math.pi * u2
-                    z = rad * math.cos(ang)
-                else:
-                    z = rad * math.sin(ang)
+                z, key = zig_normal(key)
                 n1 = vec[o_arm + j] + 1.0
                 x = vec[o_arm + A + j] / n1 + ts_scale * z / math.sqrt(n1)
                 if x > best:

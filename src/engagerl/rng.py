@@ -64,6 +64,64 @@ def normal(state: np.ndarray, k: int) -> float:
     return math.sqrt(-2.0 * math.log(u1)) * math.cos(2.0 * math.pi * u2)
 
 
+# The ziggurat of Marsaglia & Tsang (2000) for the standard normal, 256 layers of equal area
+# V: X[0] = V / f(R) is the base strip's notional width, X[1] = R the tail's start, and each
+# next edge solves X[i+1] f-area equation; F = f(X) with f(x) = exp(-x^2 / 2).
+ZIG_LAYERS = 256
+ZIG_R = 3.6541528853610088
+ZIG_V = 0.00492867323399
+
+
+def _ziggurat_tables() -> tuple[np.ndarray, np.ndarray]:
+    x = np.empty(ZIG_LAYERS + 1)
+    f = math.exp(-0.5 * ZIG_R * ZIG_R)
+    x[0] = ZIG_V / f
+    x[1] = ZIG_R
+    for i in range(1, ZIG_LAYERS - 1):
+        x[i + 1] = math.sqrt(-2.0 * math.log(ZIG_V / x[i] + math.exp(-0.5 * x[i] * x[i])))
+    x[ZIG_LAYERS] = 0.0
+    return x, np.exp(-0.5 * x * x)
+
+
+ZIG_X, ZIG_F = _ziggurat_tables()
+_MASK8 = np.uint64(0xFF)
+_S8 = np.uint64(8)
+_ONE = np.uint64(1)
+
+
+@numba.njit(cache=True, inline="always")
+def zig_normal(key: np.uint64) -> tuple[float, np.uint64]:
+    """A standard normal number from the stream at `key` (ziggurat), and the stream's new key.
+
+    One word per number in 98.8 % of cases: its low 8 bits pick the layer, bit 8 the sign,
+    the top 53 bits the position in the layer. The rest fall in a layer's wedge or in the
+    tail beyond R and draw more words (Marsaglia & Tsang's tail method).
+    """
+    xs = ZIG_X
+    fs = ZIG_F
+    while True:
+        key += GOLDEN
+        w = mix64(key)
+        i = int(w & _MASK8)
+        neg = ((w >> _S8) & _ONE) != 0
+        x = float(w >> _S11) * _INV53 * xs[i]
+        if x < xs[i + 1]:
+            return (-x if neg else x), key
+        if i == 0:  # the tail beyond R
+            while True:
+                key += GOLDEN
+                xx = -math.log(to_unit(mix64(key))) / ZIG_R
+                key += GOLDEN
+                yy = -math.log(to_unit(mix64(key)))
+                if yy + yy > xx * xx:
+                    x = ZIG_R + xx
+                    return (-x if neg else x), key
+        key += GOLDEN
+        y = fs[i + 1] + to_unit(mix64(key)) * (fs[i] - fs[i + 1])
+        if y < math.exp(-0.5 * x * x):
+            return (-x if neg else x), key
+
+
 def new_state(seed: int, run: int) -> np.ndarray:
     """The two streams (agent, person) of one run, ready for :func:`uniform`."""
     st = np.empty(2, dtype=np.uint64)
