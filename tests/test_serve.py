@@ -224,7 +224,23 @@ def test_body_limit_and_content_type(state_dir):
         r = client.post(f"/sessions/{sid}/learn", content=b'{"reward": 1}',
                         headers={"Content-Type": "text/plain"})
         assert r.status_code == 415
+
+        def chunks():  # no Content-Length: the limit holds on the bytes read
+            for _ in range(30):
+                yield b" " * 50
+
+        r = client.post(f"/sessions/{sid}/learn", content=chunks(), headers=JSON)
+        assert r.status_code == 413 and "limit of 1000" in r.json()["error"]
+        r = client.get(f"/sessions/{sid}/learn")
+        assert r.status_code == 405 and r.headers["allow"] == "POST"
+        r = client.post("/sessions/nosuchsession0000000000/learn", json={"reward": 1.0})
+        assert r.status_code == 404 and "no session" in r.json()["error"]
         assert client.get(f"/sessions/{sid}").json()["step"] == 0
+        # the answer is JSON with its length, as the other routes' are
+        r = client.post(f"/sessions/{sid}/learn", json={"reward": 1.0})
+        assert r.headers["content-type"] == "application/json"
+        assert int(r.headers["content-length"]) == len(r.content)
+        assert r.json()["step"] == 1
     finally:
         close_client(store, client)
 

@@ -98,6 +98,8 @@ class OnlineAgent:
             raise UsageError("n_features must be >= 1")
         self._default_features = (TCDS_FEATURES if n_features is None
                                   else (1.0,) * self.n_features)
+        # The kernel only reads a state's features: one sparse form serves every default step.
+        self._default_sparse = sparse_features(self._default_features)
         self.seed = check_seed(seed)
         self.sigma2q_init = float(sigma2q_init)
         self.cacla = bool(cacla)
@@ -130,7 +132,9 @@ class OnlineAgent:
         self.steps = 0
 
     def _features(self, features: Sequence[float] | None) -> tuple[np.ndarray, np.ndarray]:
-        f = self._default_features if features is None else features
+        if features is None:
+            return self._default_sparse
+        f = features
         if len(f) != self.n_features:
             raise UsageError(f"expected {self.n_features} features, got {len(f)}")
         return sparse_features(f)

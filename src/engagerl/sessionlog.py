@@ -79,6 +79,12 @@ LIST_SEPARATOR = ";"
 
 def _cell(name: str, value: object) -> str:
     """One value as CSV text that reads back exactly (floats through repr)."""
+    t = type(value)  # the common cases first: the ABC checks below cost microseconds
+    if t is float:
+        x = float(value)  # type: ignore[arg-type]
+        return repr(x) if math.isfinite(x) or math.isnan(x) else ("inf" if x > 0 else "-inf")
+    if t is int:
+        return str(value)
     if isinstance(value, bool):
         return "1" if value else "0"
     if isinstance(value, numbers.Integral):

@@ -262,6 +262,129 @@ class TokenAuth:
         await self.app(scope, receive, send)
 
 
+def error_status(exc: BaseException) -> tuple[int, str] | None:
+    """The HTTP status and one-line message of an error a request may meet (None: a bug)."""
+    if isinstance(exc, BadRequest):
+        return exc.status, exc.message
+    if isinstance(exc, SessionNotFound):
+        return 404, str(exc.args[0])
+    if isinstance(exc, StepConflict):
+        return 409, str(exc)
+    if isinstance(exc, UsageError):
+        return 422, str(exc)
+    if isinstance(exc, StorageFull):
+        return 507, str(exc.strerror)
+    return None
+
+
+def check_length(length: str | int | None, max_body: int) -> None:
+    """413 for a body (its Content-Length, or the bytes read so far) over ``max_body``."""
+    if isinstance(length, int):
+        if length > max_body:
+            raise BadRequest(413, f"request body is over the limit of {max_body} bytes "
+                                  "(--max-body)")
+    elif length is not None and length.isdigit() and int(length) > max_body:
+        raise BadRequest(413, f"request body of {length} bytes is over the limit of "
+                              f"{max_body} (--max-body)")
+
+
+def check_json_type(body: bytes, content_type: str) -> None:
+    """415 for a non-empty body that is not declared as JSON."""
+    if body.strip() and content_type.split(";")[0].strip().lower() != "application/json":
+        raise BadRequest(415, "send the body as JSON with the header "
+                              "'Content-Type: application/json'")
+
+
+def json_bytes(content: Any) -> bytes:
+    """JSON as Starlette's JSONResponse writes it (compact, UTF-8, no NaN)."""
+    return json.dumps(content, ensure_ascii=False, allow_nan=False, indent=None,
+                      separators=(",", ":")).encode("utf-8")
+
+
+def learn_reply(s: Session, b: LearnBody) -> bytes:
+    """Learn one trial of session ``s`` (in a worker thread) and encode the answer."""
+    with s.lock:
+        t = s.learn(reward=b.reward, yaws=b.yaws, target_yaw=b.target_yaw,
+                    expect_step=b.step)
+        return json_bytes({
+            "decision": {"action": t.action, "param": t.param}, "step": t.step,
+            "reward": t.reward, "e_hat": _finite(t.e_hat),
+            "e_interval": [t.e_hat_low, t.e_hat_high] if math.isfinite(t.e_hat_low) else None,
+            "beta": t.beta, "sigma": t.sigma})
+
+
+class LearnRoute:
+    """``POST /sessions/{id}/learn`` as plain ASGI, in front of Starlette's router.
+
+    The robot's loop calls it at 10 Hz per session; Starlette's routing, request and response
+    objects cost about as much CPU as the learn itself (benchmarks/bench_serve.py). Same
+    checks (body limit, JSON type, the pydantic schema), errors and answers as the routes;
+    every other request goes on to Starlette."""
+
+    PREFIX = "/sessions/"
+    SUFFIX = "/learn"
+
+    def __init__(self, app: ASGIApp, store: SessionStore, learners: ThreadPoolExecutor,
+                 max_body: int) -> None:
+        self.app = app
+        self.store = store
+        self.learners = learners
+        self.max_body = max_body
+
+    async def __call__(self, scope: MutableMapping[str, Any], receive: Any, send: Any) -> None:
+        path = scope["path"] if scope["type"] == "http" else ""
+        sid = path[len(self.PREFIX):-len(self.SUFFIX)]
+        if not (path.startswith(self.PREFIX) and path.endswith(self.SUFFIX)) or (
+                not sid or "/" in sid):
+            await self.app(scope, receive, send)
+            return
+        headers: list[tuple[bytes, bytes]] = [(b"content-type", b"application/json")]
+        data: bytes | None
+        if scope["method"] != "POST":
+            status, data = 405, json_bytes({"error": "use POST for /learn"})
+            headers.append((b"allow", b"POST"))
+        else:
+            try:
+                status, data = 200, await self._learn(scope, receive, sid)
+            except Exception as exc:
+                err = error_status(exc)
+                if err is None:
+                    raise
+                status, data = err[0], json_bytes({"error": err[1]})
+            if data is None:  # the client went away before sending its body
+                return
+        headers.append((b"content-length", str(len(data)).encode()))
+        await send({"type": "http.response.start", "status": status, "headers": headers})
+        await send({"type": "http.response.body", "body": data})
+
+    async def _learn(self, scope: MutableMapping[str, Any], receive: Any, sid: str
+                     ) -> bytes | None:
+        ctype = ""
+        for k, v in scope["headers"]:
+            if k == b"content-length":
+                check_length(v.decode("latin-1"), self.max_body)
+            elif k == b"content-type":
+                ctype = v.decode("latin-1")
+        chunks: list[bytes] = []
+        total = 0
+        while True:
+            msg = await receive()
+            if msg["type"] == "http.disconnect":
+                return None
+            chunk = msg.get("body", b"")
+            total += len(chunk)
+            check_length(total, self.max_body)
+            chunks.append(chunk)
+            if not msg.get("more_body", False):
+                break
+        body = b"".join(chunks)
+        check_json_type(body, ctype)
+        b = _parse(LearnBody, body)
+        s = self.store.get(sid)
+        return await asyncio.get_running_loop().run_in_executor(self.learners, learn_reply,
+                                                                s, b)
+
+
 def create_app(store: SessionStore, *, token: str | None = None, max_body: int = MAX_BODY,
                allowed_hosts: list[str] | None = None) -> Starlette:
     """The ASGI application over an opened :class:`SessionStore`.
@@ -280,22 +403,14 @@ def create_app(store: SessionStore, *, token: str | None = None, max_body: int =
         {"type": "session", "event": what, "id": s.id, "session": s.summary()})
 
     async def read_body(request: Request) -> bytes:
-        length = request.headers.get("content-length")
-        if length is not None and length.isdigit() and int(length) > max_body:
-            raise BadRequest(413, f"request body of {length} bytes is over the limit of "
-                                  f"{max_body} (--max-body)")
+        check_length(request.headers.get("content-length"), max_body)
         chunks, total = [], 0
         async for chunk in request.stream():
             total += len(chunk)
-            if total > max_body:
-                raise BadRequest(413, f"request body is over the limit of {max_body} bytes "
-                                      "(--max-body)")
+            check_length(total, max_body)
             chunks.append(chunk)
         body = b"".join(chunks)
-        ctype = request.headers.get("content-type", "")
-        if body.strip() and ctype.split(";")[0].strip().lower() != "application/json":
-            raise BadRequest(415, "send the body as JSON with the header "
-                                  "'Content-Type: application/json'")
+        check_json_type(body, request.headers.get("content-type", ""))
         return body
 
     def session_of(request: Request) -> Session:
@@ -334,22 +449,6 @@ def create_app(store: SessionStore, *, token: str | None = None, max_body: int =
         s = session_of(request)
         with s.lock:
             return JSONResponse({"decision": _decision(s), "step": s.step})
-
-    async def learn(request: Request) -> Response:
-        b = _parse(LearnBody, await read_body(request))
-        s = session_of(request)
-
-        def work() -> dict[str, Any]:
-            with s.lock:
-                t = s.learn(reward=b.reward, yaws=b.yaws, target_yaw=b.target_yaw,
-                            expect_step=b.step)
-                return {"decision": {"action": t.action, "param": t.param}, "step": t.step,
-                        "reward": t.reward, "e_hat": _finite(t.e_hat),
-                        "e_interval": ([t.e_hat_low, t.e_hat_high]
-                                       if math.isfinite(t.e_hat_low) else None),
-                        "beta": t.beta, "sigma": t.sigma}
-
-        return JSONResponse(await asyncio.get_running_loop().run_in_executor(learners, work))
 
     async def trials(request: Request) -> Response:
         s = session_of(request)
@@ -445,17 +544,10 @@ def create_app(store: SessionStore, *, token: str | None = None, max_body: int =
             task.cancel()
 
     async def on_error(request: Request, exc: Exception) -> Response:
-        if isinstance(exc, BadRequest):
-            return JSONResponse({"error": exc.message}, status_code=exc.status)
-        if isinstance(exc, SessionNotFound):
-            return JSONResponse({"error": str(exc.args[0])}, status_code=404)
-        if isinstance(exc, StepConflict):
-            return JSONResponse({"error": str(exc)}, status_code=409)
-        if isinstance(exc, UsageError):
-            return JSONResponse({"error": str(exc)}, status_code=422)
-        if isinstance(exc, StorageFull):
-            return JSONResponse({"error": exc.strerror}, status_code=507)
-        raise exc
+        err = error_status(exc)
+        if err is None:
+            raise exc
+        return JSONResponse({"error": err[1]}, status_code=err[0])
 
     @contextlib.asynccontextmanager
     async def lifespan(app: Starlette) -> AsyncIterator[None]:
@@ -474,7 +566,6 @@ def create_app(store: SessionStore, *, token: str | None = None, max_body: int =
         Route(f"/sessions/{sid}", get_session, methods=["GET"]),
         Route(f"/sessions/{sid}", delete, methods=["DELETE"]),
         Route(f"/sessions/{sid}/act", act, methods=["POST"]),
-        Route(f"/sessions/{sid}/learn", learn, methods=["POST"]),
         Route(f"/sessions/{sid}/trials", trials, methods=["GET"]),
         Route(f"/sessions/{sid}/agent-state", agent_state, methods=["GET"]),
         Route(f"/sessions/{sid}/checkpoint", checkpoint, methods=["POST"]),
@@ -482,7 +573,8 @@ def create_app(store: SessionStore, *, token: str | None = None, max_body: int =
         Mount("/static", app=StaticFiles(packages=[("engagerl.serve", "static")]),
               name="static"),
     ]
-    middleware = [Middleware(TokenAuth, token=token)]
+    middleware = [Middleware(TokenAuth, token=token),
+                  Middleware(LearnRoute, store=store, learners=learners, max_body=max_body)]
     if allowed_hosts is not None:
         middleware.insert(0, Middleware(TrustedHostMiddleware, allowed_hosts=allowed_hosts))
     handlers: dict[Any, Callable[..., Any]] = {

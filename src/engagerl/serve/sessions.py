@@ -235,17 +235,22 @@ class Trial:
     def of(cls, row: Mapping[str, Any]) -> Trial:
         """From a log record (numbers) or a row read back (text; empty = not estimated)."""
         kw: dict[str, Any] = {}
-        for f in fields(cls):
-            v = row.get(f.name)
-            if f.name in ("step", "prev_action", "action"):
-                kw[f.name] = int(v)  # type: ignore[arg-type]
+        for name in _TRIAL_FIELDS:
+            v = row.get(name)
+            if name in _TRIAL_INTS:
+                kw[name] = int(v)  # type: ignore[arg-type]
             else:
-                kw[f.name] = math.nan if v is None or v == "" else float(v)
+                kw[name] = math.nan if v is None or v == "" else float(v)
         return cls(**kw)
 
     def to_json(self) -> dict[str, Any]:
         return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
                 for k, v in asdict(self).items()}
+
+
+
+_TRIAL_FIELDS = tuple(f.name for f in fields(Trial))
+_TRIAL_INTS = frozenset(("step", "prev_action", "action"))
 
 
 @dataclass
