@@ -16,16 +16,18 @@ inside the IQR, so that a fit of the tables that loses the paper's qualitative f
 win.
 
 Meta-learning stays on. The agent's meta-learning is searched in coordinates that keep it active
-(:data:`META_COORDINATES`): ``tau1``, the ratio ``tau_ratio = tau2 / tau1`` in [2, 100] (with
-tau2 = 1 the long-term average equals the short-term one and m1 never moves; with tau2 close to
-tau1 they barely differ), ``meta_drive = mu * tau2`` (since r_long and m1 both start at 0,
-``m1 = mu * tau2 * r_long`` exactly, so beta = 2 + meta_drive * r_long) and
-``sigma_drive = gain * mu * tau2`` (sigma = 20 / (1 + 19 exp(sigma_drive * r_long))), each over a
-range where a change of the long-term reward of a few tenths moves beta and sigma visibly. With
-the seed paper's Eq. 8 read literally (``rule.meta_sigma = 'eq8'``: sigma from the trend
-mu (r_short - r_long) rather than from the accumulated m1), ``sigma_drive = gain * mu``
-(sigma = 20 / (1 + 19 exp(sigma_drive * (r_short - r_long)))). The
-final selection prefers validated candidates on which C9h holds (:attr:`Evaluated.meta_active`).
+(:data:`META_COORDINATES`): ``tau1``, the ratio ``tau_ratio = tau2 / tau1`` in [2, 100] (with tau2
+= 1 the long-term average equals the short-term one and m1 never moves; with tau2 close to tau1
+they barely differ), ``meta_drive = mu * tau2`` (r_long and m1 both start at 0 and m1 moves by mu
+(r_short - r_long) with r_long already updated, which is (tau2 - 1) times r_long's step, so ``m1 =
+mu * (tau2 - 1) * r_long`` exactly and beta = 2 + meta_drive (1 - 1/tau2) r_long, about 2 +
+meta_drive * r_long for tau2 >> 1) and ``sigma_drive = gain * mu * tau2`` (sigma about 20 / (1 + 19
+exp(sigma_drive * r_long)) in the same sense), each over a range where a change of the long-term
+reward of a few tenths moves beta and sigma visibly. With the seed paper's Eq. 8 read literally
+(``rule.meta_sigma = 'eq8'``: sigma from the trend mu (r_short - r_long) rather than from the
+accumulated m1), ``sigma_drive = gain * mu`` (sigma = 20 / (1 + 19 exp(sigma_drive * (r_short -
+r_long)))). The final selection prefers validated candidates on which C9h holds
+(:attr:`Evaluated.meta_active`).
 
 Candidates that share their person and protocol settings are evaluated in one batched call (the
 agent's parameters vary per run), on common random numbers.
@@ -118,9 +120,9 @@ SEARCH_SPACE: tuple[Dimension, ...] = (
     Dimension("agent.tau_ratio", "log", 2.0, 100.0,
               why="tau2 / tau1: the long-term average must be clearly slower than the short"),
     Dimension("agent.meta_drive", "log", 0.2, 20.0,
-              why="mu * tau2: beta = 2 + meta_drive * r_long"),
+              why="mu * tau2: beta = 2 + meta_drive (1 - 1/tau2) r_long"),
     Dimension("agent.sigma_drive", "log", 1.0, 100.0,
-              why="gain * mu * tau2: sigma = 20 / (1 + 19 exp(sigma_drive * r_long))"),
+              why="gain * mu * tau2: sigma = 20 / (1 + 19 exp(sigma_drive (1 - 1/tau2) r_long))"),
     # The protocol (the paper gives neither the onset nor the metric window).
     Dimension("protocol.onset", "choice", choices=(100, 200, 300, 500),
               why="trials of learning before the perturbation"),
