@@ -223,3 +223,44 @@ def test_compare_with_a_deep_agent(tmp_path, capsys):
     assert rows["pdqn"]["runs"] == "1" and 0 <= float(rows["pdqn"]["mean"]) <= 10
     assert rows["pdqn"]["p_ci_low"] == "nan"  # one run: no interval, and none claimed
     assert "too few runs for an interval: pdqn" in (out / "compare.md").read_text()
+
+
+def test_deep_agent_on_the_headpose_protocols(monkeypatch):
+    """A deep agent runs every head-pose protocol: one learning run per condition (the step
+    schedule; each impulse duration; each noise level, its sigma_n passed on), scored as the
+    mean engagement after each trial averaged over the conditions."""
+    from engagerl import deep
+    from engagerl.compare import run as cr
+    from engagerl.experiments.configs import get_config
+
+    if not deep.available():
+        pytest.skip(deep.missing() or "the deep extra is absent")
+    calls: list[tuple[dict, np.ndarray]] = []
+    real = deep.run_online
+
+    def recording(agent, task_kwargs, **kw):
+        e = real(agent, task_kwargs, **kw)
+        calls.append((dict(task_kwargs), e))
+        return e
+
+    monkeypatch.setattr(deep, "run_online", recording)
+    exp = get_config("calibrated").with_changes(onset=10, window=14, durations=(1, 4),
+                                                noise_levels=(0.0, 5.0), noise_duration=4,
+                                                step_period=8, step_count=2)
+    settings = cr.CompareSettings(agents=("meta", "pdqn"), deep_runs=2)
+    for protocol, n_cond, steps in (("headpose-step", 1, 16), ("headpose-impulse", 2, 24),
+                                    ("headpose-noise", 2, 24)):
+        calls.clear()
+        r = cr.run_agent("pdqn", protocol, settings, exp)
+        assert len(calls) == n_cond
+        assert r.scores.shape == (2,) and np.all((0 <= r.scores) & (r.scores <= 10))
+        expected = np.mean([e.mean(axis=1) for _, e in calls], axis=0)
+        np.testing.assert_allclose(r.scores, expected, rtol=1e-12)
+        assert r.curve.shape == (2, steps)
+        for kw, _ in calls:
+            assert kw["reward_source"] == "headpose" and len(kw["mu_star"]) == steps
+        if protocol == "headpose-impulse":  # mu* moved for 1, then 4 trials from the onset
+            moved = [sum(m != exp.mu_base for m in kw["mu_star"]) for kw, _ in calls]
+            assert moved == [1, 4]
+        if protocol == "headpose-noise":
+            assert [kw.get("sigma_n") for kw, _ in calls] == [0.0, 5.0]

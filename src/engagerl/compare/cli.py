@@ -73,18 +73,20 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "compare", help="every agent on every protocol: IQM with bootstrap CIs, "
                         "P(meta beats X), Tables I-IV, figures",
         description="Run the kernel agents (tuned presets) and, when named and installed, the "
-                    "deep agents on the TCDS task and the head-pose protocols; write "
+                    "deep agents on the TCDS task and the head-pose protocols (the deep ones "
+                    "with their own budget, --deep-runs); write "
                     "DIR/compare.md, compare.csv, compare_tables.csv, manifest.json, "
                     "curves.png and profiles.png (docs/baselines.md).")
     p.add_argument("--agents", default=None, metavar="A1,A2",
                    help=f"agents (default: every kernel model: {', '.join(MODELS)}); deep "
-                        "agents (extra 'deep', TCDS only) by name")
+                        "agents (extra 'deep') by name")
     p.add_argument("--protocols", default=",".join(PROTOCOLS), metavar="P1,P2",
                    help=f"protocols (default: all: {', '.join(PROTOCOLS)})")
     p.add_argument("--runs", type=int, default=None,
                    help="runs per kernel agent and protocol (default 100; 10 with --quick)")
     p.add_argument("--deep-runs", type=int, default=3,
-                   help="runs per deep agent (each learns from scratch; default 3)")
+                   help="runs per deep agent and condition (each learns from scratch; "
+                        "default 3)")
     p.add_argument("--seed", type=int, default=0, help="evaluation seed (default 0)")
     p.add_argument("--config", default="calibrated", metavar="NAME",
                    help="head-pose experiment configuration (default: calibrated)")

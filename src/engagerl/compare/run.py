@@ -16,7 +16,8 @@ Agents: the kernel models at their ``tuned`` preset on the TCDS protocol and at 
 each; on head pose the learners are held at the ``calibrated`` configuration's values and the
 other parameters searched), every one with the TCDS code's sigma rule (``meta_sigma='level'``).
 The person and estimator are those of the named configuration (``calibrated``). The deep agents
-(extra ``deep``) run on the TCDS protocol only.
+(extra ``deep``) run every protocol too, with their own budget (``deep_runs`` runs per
+condition, each learning from scratch, with the hyperparameters tuned on the TCDS task).
 """
 
 from __future__ import annotations
@@ -34,10 +35,12 @@ import numpy as np
 from engagerl.engine import simulate
 from engagerl.errors import UsageError
 from engagerl.experiments.protocols import (
+    impulse_schedule,
     protocol_seed,
     run_impulses,
     run_noise_sweep,
     run_steps,
+    step_schedule,
 )
 from engagerl.experiments.settings import HeadposeExperiment
 from engagerl.models import DEFAULTS, MODELS, get_model, preset_params
@@ -185,12 +188,48 @@ def _table_rows(impulses: Mapping[int, Any], seed: int) -> dict[str, list[dict[s
     return out
 
 
+def _deep_headpose(agent: str, protocol: str, settings: CompareSettings,
+                   exp: HeadposeExperiment) -> AgentResult:
+    """A deep agent on a head-pose protocol: each condition (the step schedule; each impulse
+    duration; each noise level) is ``deep_runs`` runs learning from scratch on the head-pose
+    environment, the conditions on common seeds; scored as the kernel agents are (the mean
+    engagement after each trial, averaged over the conditions)."""
+    from engagerl.deep import run_online
+
+    t0 = time.perf_counter()
+    conditions: list[tuple[np.ndarray, float | None]]
+    if protocol == "headpose-step":
+        conditions = [(step_schedule(exp.step_period, exp.step_count, exp.mu_base,
+                                     exp.mu_perturbed), None)]
+    elif protocol == "headpose-impulse":
+        conditions = [(impulse_schedule(exp.trials, exp.onset, d, exp.mu_base,
+                                        exp.mu_perturbed), None) for d in exp.durations]
+    elif protocol == "headpose-noise":
+        mu = impulse_schedule(exp.trials, exp.onset, exp.noise_duration, exp.mu_base,
+                              exp.mu_perturbed)
+        conditions = [(mu, float(level)) for level in exp.noise_levels]
+    else:
+        raise UsageError(f"unknown protocol {protocol!r}; valid: {', '.join(PROTOCOLS)}")
+    seed = protocol_seed(settings.seed, f"compare-{protocol}")
+    per_condition = []
+    for mu, sigma_n in conditions:
+        e = run_online(agent, exp.task_settings(mu, sigma_n=sigma_n), steps=len(mu),
+                       runs=settings.deep_runs, seed=seed)
+        per_condition.append(e)
+    scores = np.mean([e.mean(axis=1) for e in per_condition], axis=0)
+    # The curve of the last condition (the longest impulse, the largest noise), as the kernel
+    # agents' results show.
+    return AgentResult(protocol, agent, scores, per_condition[-1], time.perf_counter() - t0)
+
+
 def run_agent(agent: str, protocol: str, settings: CompareSettings,
               exp: HeadposeExperiment) -> AgentResult:
     """One agent on one protocol."""
     t0 = time.perf_counter()
     runs, seed = settings.runs, settings.seed
-    if agent not in MODELS:  # a deep agent: TCDS only
+    if agent not in MODELS and protocol != "tcds":
+        return _deep_headpose(agent, protocol, settings, exp)
+    if agent not in MODELS:  # a deep agent on the TCDS task
         from engagerl.deep import run_online
 
         task = tcds_task(settings)
@@ -321,8 +360,7 @@ def run_compare(settings: CompareSettings, *, progress: bool = False,
             raise UsageError(f"no {preset!r} preset for {', '.join(untuned)}; run engagerl "
                              f"tune --task {task} --models {','.join(untuned)} first")
     exp = _experiment(settings)
-    jobs = [(p, a) for p in settings.protocols for a in settings.agents
-            if p == "tcds" or a in MODELS]
+    jobs = [(p, a) for p in settings.protocols for a in settings.agents]
     t0 = time.perf_counter()
     results: dict[str, dict[str, AgentResult]] = {p: {} for p in settings.protocols}
     bar = None

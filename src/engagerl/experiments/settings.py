@@ -147,6 +147,11 @@ class HeadposeExperiment:
     def task(self, mu_star: Sequence[float] | np.ndarray, sigma_n: float | None = None
              ) -> TaskConfig:
         """The head-pose task with a per-trial schedule of mu* (the action stays optimal)."""
+        return TaskConfig(**self.task_settings(mu_star, sigma_n))
+
+    def task_settings(self, mu_star: Sequence[float] | np.ndarray, sigma_n: float | None = None
+                      ) -> dict[str, Any]:
+        """:meth:`task` as :class:`TaskConfig` keyword arguments (for an environment)."""
         person = dict(self.person)
         n_actions = int(person.get("n_actions", 1))
         person["n_actions"] = n_actions
@@ -157,9 +162,8 @@ class HeadposeExperiment:
         mu = tuple(float(x) for x in np.asarray(mu_star, dtype=np.float64))
         if not 1 <= self.optimal_action <= n_actions:
             raise UsageError(f"optimal_action={self.optimal_action} must lie in 1..{n_actions}")
-        return TaskConfig(reward_source="headpose",
-                          schedule=((self.optimal_action, self.mu_base),),
-                          a_star=(self.optimal_action,) * len(mu), mu_star=mu, **person)
+        return dict(reward_source="headpose", schedule=((self.optimal_action, self.mu_base),),
+                    a_star=(self.optimal_action,) * len(mu), mu_star=mu, **person)
 
     def with_changes(self, *, agent: Mapping[str, float] | None = None,
                      person: Mapping[str, Any] | None = None, **protocol: Any
