@@ -5,12 +5,13 @@
    10^7 agent-steps/s on 2 threads;
 2. peak memory of a batch against the number of steps (each case in a fresh process):
    without a trace it must not grow with T;
-3. with --compare: the two batched paths (scalar and lockstep, docs in engagerl.lockstep)
-   of every model they share, and a JAX reference implementation of `meta`
-   (benchmarks/jax_meta.py: vmap over runs, lax.scan over steps, float32 and float64),
-   alternated in one process, with the load average beside each figure. Needs the
-   optional extra `bench` (pip install -e '.[bench]'); XLA_FLAGS defaults to
-   --xla_cpu_prefer_vector_width=512.
+3. with --compare (default: meta at R = 1000, 10000, 100000, best of 2; about 3 minutes):
+   the two batched paths (scalar and lockstep, docs in engagerl.lockstep) and the JAX
+   reference of `meta` (benchmarks/jax_meta.py: vmap over runs, lax.scan over steps,
+   float32 and float64, the runs split over one XLA CPU device per core), alternated in
+   one process, with each path's mean engagement and the load average beside each row.
+   The JAX columns need the optional extra `bench` (pip install -e '.[bench]'); XLA_FLAGS
+   defaults to --xla_cpu_prefer_vector_width=512 and one host device per CPU.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import os
 import subprocess
 import sys
 import time
+from typing import Any
 
 CHILD = """
 import json, resource, sys
@@ -81,7 +83,13 @@ def memory_table(R: int) -> str:
 
 
 def compare_table(models: list[str], sizes: list[int], repeats: int, jax_ok: bool) -> str:
-    """Best-of-`repeats` agent-steps/s per path, the paths alternated within each repeat."""
+    """Best-of-`repeats` agent-steps/s per path, the paths alternated within each repeat.
+
+    JAX is compiled for each R before the timed calls (the compile is never timed) and each
+    timed call waits for its result (block_until_ready). The JAX reference draws from the
+    kernel's streams, so with the same seed its float64 runs are mostly the kernel's very
+    runs (tests/test_bench_jax.py); the float32 runs share only the uniforms' top bits.
+    """
     from engagerl import lockstep
     from engagerl.engine import TCDS_FEATURES, AgentOptions, option_vector, simulate
     from engagerl.models import best_preset, get_model, preset_params
@@ -89,9 +97,10 @@ def compare_table(models: list[str], sizes: list[int], repeats: int, jax_ok: boo
 
     task = TaskConfig()
     head = (f"{'model':<12}{'R':>8}{'scalar':>11}{'lockstep':>11}{'JAX f32':>11}"
-            f"{'JAX f64':>11}   mean engagement (kernel / JAX f32 / f64)   load")
+            f"{'JAX f64':>11}   mean engagement (scalar / lockstep / JAX f32 / f64)   load")
     lines = [head, "-" * len(head)]
-    jaxes = {}
+    print(head, flush=True)
+    jaxes: dict[str, Any] = {}
     if jax_ok:
         import jax
 
@@ -99,8 +108,10 @@ def compare_table(models: list[str], sizes: list[int], repeats: int, jax_ok: boo
         sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
         from jax_meta import make_meta
 
+        ndev = jax.local_device_count()
         for dt in ("float32", "float64"):
-            jaxes[dt] = make_meta(preset_params("meta", "tcds-best"), task, TCDS_FEATURES, dt)
+            jaxes[dt] = {d: make_meta(preset_params("meta", "tcds-best"), task, TCDS_FEATURES,
+                                      dt, devices=d) for d in {1, ndev}}
     for m in models:
         p = preset_params(m, best_preset(m))
         paths = ["scalar"]
@@ -111,41 +122,45 @@ def compare_table(models: list[str], sizes: list[int], repeats: int, jax_ok: boo
         for R in sizes:
             best: dict[str, float] = {}
             means: dict[str, float] = {}
+            fns = {}
             if m == "meta":
-                for fn in jaxes.values():
-                    fn(jax.random.PRNGKey(0), R).block_until_ready()  # compile for this R
+                for dt, by_dev in jaxes.items():
+                    fns[dt] = by_dev[max(d for d in by_dev if R % d == 0)]
+                    fns[dt].compile(R)
             for rep in range(repeats):
                 for be in paths:
                     res = simulate(m, p, runs=R, task=task, seed=1 + rep, backend=be)
                     best[be] = max(best.get(be, 0.0), res.agent_steps_per_second)
-                    means["kernel"] = float(res.mean_engagement.mean())
-                if m == "meta":
-                    for dt, fn in jaxes.items():
-                        t0 = time.perf_counter()
-                        out = fn(jax.random.PRNGKey(1 + rep), R).block_until_ready()
-                        rate = R * task.steps / (time.perf_counter() - t0)
-                        best[dt] = max(best.get(dt, 0.0), rate)
-                        means[dt] = float(out.mean())
+                    means[be] = float(res.mean_engagement.mean())
+                for dt, fn in fns.items():
+                    t0 = time.perf_counter()
+                    out = fn(1 + rep, R).block_until_ready()
+                    rate = R * task.steps / (time.perf_counter() - t0)
+                    best[dt] = max(best.get(dt, 0.0), rate)
+                    means[dt] = float(out.mean())
 
             def cell(k: str, best: dict[str, float] = best) -> str:
                 return f"{best[k]:>11.3g}" if k in best else f"{'-':>11}"
 
-            eng = " / ".join(f"{means[k]:.3f}" for k in ("kernel", "float32", "float64")
-                             if k in means)
+            eng = " / ".join(f"{means[k]:.3f}" for k in ("scalar", "lockstep", "float32",
+                                                         "float64") if k in means)
             lines.append(f"{m:<12}{R:>8}{cell('scalar')}{cell('lockstep')}{cell('float32')}"
-                         f"{cell('float64')}   {eng:<41}{os.getloadavg()[0]:>5.1f}")
+                         f"{cell('float64')}   {eng:<51}{os.getloadavg()[0]:>5.1f}")
             print(lines[-1], flush=True)
     return "\n".join(lines)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--models", default=None)
-    ap.add_argument("--sizes", default="1,1000,100000")
+    ap.add_argument("--models", default=None,
+                    help="comma-separated (default: every model; with --compare: meta)")
+    ap.add_argument("--sizes", default=None,
+                    help="runs per batch (default 1,1000,100000; with --compare 1000,10000,100000)")
     ap.add_argument("--memory-runs", type=int, default=10_000)
     ap.add_argument("--compare", action="store_true",
                     help="only the scalar / lockstep / JAX table (agent-steps/s)")
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=None,
+                    help="best of how many passes, with --compare (default 2)")
     ap.add_argument("--cpu", action="store_true",
                     help="only the one-thread agent-steps per CPU-second table (R = 1000)")
     args = ap.parse_args()
@@ -155,7 +170,8 @@ def main() -> None:
         print(cpu_table(args.models.split(",") if args.models else list(MODELS), 1000))
         return
     if args.compare:
-        os.environ.setdefault("XLA_FLAGS", "--xla_cpu_prefer_vector_width=512")
+        os.environ.setdefault("XLA_FLAGS", "--xla_cpu_prefer_vector_width=512 "
+                              f"--xla_force_host_platform_device_count={os.cpu_count() or 1}")
         try:
             import jax  # noqa: F401
 
@@ -165,16 +181,25 @@ def main() -> None:
             jax_ok = False
         from engagerl.models import MODELS
 
-        models = args.models.split(",") if args.models else list(MODELS)
-        sizes = [int(s) for s in args.sizes.split(",")]
+        models = args.models.split(",") if args.models else ["meta"]
+        sizes = [int(s) for s in (args.sizes or "1000,10000,100000").split(",")]
+        repeats = args.repeats or 2
+        ndev = ""
+        if jax_ok:
+            import jax
+
+            ndev = f"; JAX {jax.__version__}, {jax.local_device_count()} XLA CPU devices"
         print(f"threads: {os.environ.get('NUMBA_NUM_THREADS', 'all')}; "
-              f"XLA_FLAGS={os.environ['XLA_FLAGS']}; agent-steps/s, best of {args.repeats}")
-        compare_table(models, sizes, args.repeats, jax_ok)
+              f"XLA_FLAGS={os.environ['XLA_FLAGS']}{ndev}; agent-steps/s, best of {repeats}, "
+              "alternated", flush=True)
+        t0 = time.perf_counter()
+        compare_table(models, sizes, repeats, jax_ok)
+        print(f"({time.perf_counter() - t0:.0f} s)")
         return
     from engagerl.bench import format_table, run_bench
 
     rows = run_bench(models=args.models.split(",") if args.models else None,
-                     sizes=[int(s) for s in args.sizes.split(",")])
+                     sizes=[int(s) for s in (args.sizes or "1,1000,100000").split(",")])
     print(format_table(rows))
     from engagerl.models import BASELINES
 

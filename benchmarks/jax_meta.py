@@ -1,100 +1,293 @@
 """A JAX reference implementation of the model `meta` on the grid (for bench_kernel.py).
 
-The same step as the kernel (docs/model.md#one-step): the task answers (a, theta), the
-reward averages and m1 move (Eq. 7), Q-learning, the critic and the actor learn, then
-beta = max(0, m1 + 2), a softmax draw of the action, sigma = G(g m1) floored at 0.1 and a
-grid draw of the parameter (Eq. 3, 4, 8). Runs are vmapped, steps a lax.scan, the whole
-jit-compiled by XLA. Its random numbers come from JAX's generator, not the project's
-streams, so it agrees with the kernel in distribution (mean engagement), not run by run.
-Requires the optional extra `bench` (jax).
+The step is the kernel's (docs/model.md#one-step): the task answers (a, theta), the reward
+averages and m1 move (Eq. 7), Q-learning, the critic and the actor learn, then
+beta = max(0, m1 + 2), a softmax draw of the action (Eq. 3), sigma = G(g m1) floored at 0.1
+and a grid draw of the parameter (Eq. 4, 8; docs/model.md#parameter-sampling). One run is
+scalar code, vmapped over runs, the steps a ``lax.scan``, the whole jit-compiled by XLA.
+
+What makes it fast (each measured; the figures are in the README's "Speed"):
+
+* The task has one state (s' = s), so each linear learner's output moves by
+  ``alpha * delta * (f . f)`` along the learned action: the reference carries the outputs
+  Q, ACT, V (6 + 6 + 1 numbers a run) instead of the weight matrix and a dot product per
+  output, as the kernel reuses a decision's outputs in the next step's updates.
+* Random numbers are the project's own streams (``engagerl.rng``: SplitMix64, the k-th
+  number of a run ``mix(key + k G)``) computed in 64-bit integer ops inside the scan: two
+  hashes a step and no per-step key splitting. In float64 a run therefore draws the very
+  uniforms the kernel's run of the same seed and index draws; in float32 the top 23 bits.
+* Per-action state is a tuple of per-run scalars, so updates of the learned action are
+  selects (no scatter) and the whole step is elementwise over runs.
+* The softmax is shifted by its maximum after the kernel's cap at 700 (the same
+  probabilities; float32 cannot hold exp(700)).
+
+``devices > 1`` splits the runs over that many XLA CPU devices (each a thread; set
+``--xla_force_host_platform_device_count`` in XLA_FLAGS before jax is imported): one XLA
+CPU computation runs on one core. Requires the optional extra `bench` (jax).
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
+from typing import Any
+
 import numpy as np
 
+GOLDEN = 0x9E3779B97F4A7C15
+_M1 = 0xBF58476D1CE4E5B9
+_M2 = 0x94D049BB133111EB
+# ln 2 split in two: the first with its low mantissa bits cleared (n ln2_hi is exact for the
+# n of an exponent), the second ln 2 - ln2_hi (computed with 60 decimal digits).
+_LN2_F32 = (0.693115234375, 3.1946184945309415e-05)
+_LN2_F64 = (0.6931471803691238, 1.9082149292705877e-10)
 
-def make_meta(params: dict[str, float], task, features, dtype: str):
-    """A jitted f(key, runs) -> per-run mean engagement, and its per-step schedule."""
+
+def arith_exp(x: Any) -> Any:
+    """exp(x) of a float32 or float64 jax array in plain arithmetic, which XLA vectorises
+    (measured in the whole step: float64 1.3x faster than XLA's exp; float32 slower, so
+    float32 keeps XLA's). x = n ln2 + r with |r| <= ln2 / 2 (ln2 in two parts, so n ln2_hi
+    is exact), exp(r) by its Taylor polynomial (degree 7 in float32, truncation 5e-9;
+    12 in float64, 2e-16), 2^n added to the exponent bits. x is clamped to [-86, 88]
+    (float32) or [-707, 709] (float64): below, it returns exp(-86) or exp(-707) instead
+    of a smaller number (all uses here take such a value for 0)."""
+    import jax.numpy as jnp
+    from jax import lax
+
+    if x.dtype == jnp.float32:
+        ibits, mant, deg, lo_x, hi_x, (ln2_hi, ln2_lo) = jnp.int32, 23, 7, -86.0, 88.0, _LN2_F32
+    else:
+        ibits, mant, deg, lo_x, hi_x, (ln2_hi, ln2_lo) = jnp.int64, 52, 12, -707.0, 709.0, _LN2_F64
+    dt = x.dtype
+    x = jnp.clip(x, jnp.asarray(lo_x, dt), jnp.asarray(hi_x, dt))
+    n = jnp.floor(x * jnp.asarray(1.0 / math.log(2.0), dt) + jnp.asarray(0.5, dt))
+    r = (x - n * jnp.asarray(ln2_hi, dt)) - n * jnp.asarray(ln2_lo, dt)
+    p = jnp.asarray(1.0 / math.factorial(deg), dt)
+    for k in range(deg - 1, -1, -1):
+        p = p * r + jnp.asarray(1.0 / math.factorial(k), dt)
+    bits = lax.bitcast_convert_type(p, ibits) + (n.astype(ibits) << mant)
+    return lax.bitcast_convert_type(bits, dt)
+
+
+def make_meta(params: dict[str, float], task: Any, features: Any, dtype: str, *,
+              grid_draw: str | None = None, unroll: int = 1, devices: int = 1,
+              fast_exp: bool | None = None) -> Callable[[int, int], Any]:
+    """A function run(seed, runs) -> the per-run mean engagement (a jax array, not waited on).
+
+    Run i draws from the agent stream of (seed, i), as the kernel's run i does.
+    ``grid_draw``: 'exp' (one exponential per grid point) or 'ratio' (the kernel's neighbour
+    ratios: three exponentials, then multiplications outwards from the nearest point).
+    ``fast_exp``: exponentials in plain arithmetic (see ``exp`` below) instead of XLA's.
+    The defaults (None) are the faster choice of each for the dtype, as measured on the
+    project's 2-core machine: float32 'exp' with XLA's exponential, float64 'ratio' with
+    the arithmetic one. ``unroll`` is lax.scan's (1 was the fastest: 2 halved the rate).
+    ``devices``: see the module docstring.
+    """
     import jax
     import jax.numpy as jnp
+    from jax import lax
 
-    dt = jnp.float32 if dtype == "float32" else jnp.float64
-    a_star_np, mu_star_np = task.schedule_arrays()
-    a_star = jnp.asarray(a_star_np, dtype=jnp.int32)
-    mu_star = jnp.asarray(mu_star_np, dtype=dt)
-    f = jnp.asarray(features, dtype=dt)
-    A = task.n_actions
-    grid = jnp.asarray(task.grid(), dtype=dt)
-    pmin, pmax = float(task.grid()[0]), float(task.grid()[-1])
-    sigma_max = 0.1 * (pmax - pmin)
-    tv = task.vector()
     from engagerl.task import T_E0, T_EMAX, T_EMIN, T_ETA1, T_ETA2, T_LAM, T_WIDTH
 
+    if not jax.config.jax_enable_x64:
+        raise RuntimeError("jax_meta needs jax_enable_x64 (64-bit integer random streams)")
+    dt = jnp.float32 if dtype == "float32" else jnp.float64
+    if grid_draw is None:  # the faster of the two, as measured (README, "Speed")
+        grid_draw = "exp" if dt == jnp.float32 else "ratio"
+    if fast_exp is None:
+        fast_exp = dt == jnp.float64
+    a_star_np, mu_star_np = task.schedule_arrays()
+    T = int(a_star_np.shape[0])
+    grid_np = task.grid()
+    G = int(grid_np.shape[0])
+    pmin = float(grid_np[0])
+    step = float(grid_np[1] - grid_np[0])
+    sigma_max = 0.1 * (float(grid_np[-1]) - pmin)
+    ff = float(np.dot(features, features))  # output change per unit weight step (s' = s)
+    A = task.n_actions
+    tv = task.vector()
     eta1, eta2, width = float(tv[T_ETA1]), float(tv[T_ETA2]), float(tv[T_WIDTH])
     e_min, e_max, lam, e0 = float(tv[T_EMIN]), float(tv[T_EMAX]), float(tv[T_LAM]), float(tv[T_E0])
     half = 0.5 * (e_max - e_min)
     centre = e_min + half
     g, aq, ac, aa = params["gamma"], params["alpha_q"], params["alpha_c"], params["alpha_a"]
     tau1, tau2, mu, gain = params["tau1"], params["tau2"], params["mu"], params["gain"]
+    inv2w2 = 1.0 / (2.0 * width * width)
 
-    def decide(W, m1, u):
-        Q = W[:A] @ f
-        act = W[A:2 * A] @ f
-        beta = jnp.maximum(0.0, m1 + 2.0)
-        w = jnp.exp(jnp.minimum(beta * Q, 700.0))
-        c = jnp.cumsum(w)
-        a = jnp.minimum(jnp.sum(c < u[0] * c[-1]), A - 1)
-        sigma = jnp.maximum(sigma_max / (1.0 + 19.0 * jnp.exp(gain * m1)), 0.1)
-        gw = jnp.exp(-((grid - act[a]) ** 2) / (2.0 * sigma * sigma))
-        gc = jnp.cumsum(gw)
-        j = jnp.minimum(jnp.sum(gc < u[1] * gc[-1]), grid.shape[0] - 1)
-        return a, j
+    def c(x: float) -> Any:
+        return jnp.asarray(x, dtype=dt)
 
-    def run_step(state, a_opt, mu_opt, u):
-        W, e, r_short, r_long, m1, a, j, sum_e = state
-        theta = grid[j]
-        h = 2.0 * (jnp.exp(-((theta - mu_opt) ** 2) / (2.0 * width * width)) - 0.5)
+    u64 = jnp.uint64
+
+    def mix64(z: Any) -> Any:
+        z = (z ^ (z >> u64(30))) * u64(_M1)
+        z = (z ^ (z >> u64(27))) * u64(_M2)
+        return z ^ (z >> u64(31))
+
+    def to_unit(z: Any) -> Any:
+        if dt == jnp.float32:  # 23 bits: (n + 0.5) 2^-23 is exact in float32, in (0, 1)
+            return ((z >> u64(41)).astype(jnp.int32).astype(dt) + c(0.5)) * c(2.0 ** -23)
+        return ((z >> u64(11)).astype(jnp.int64).astype(dt) + c(0.5)) * c(2.0 ** -53)
+
+    def exp(x: Any) -> Any:
+        return arith_exp(x) if fast_exp else jnp.exp(x)
+
+    def grid_index(center: Any, sigma: Any, u: Any) -> Any:
+        """The first grid point whose cumulative weight reaches u (kernel.draw_grid)."""
+        j0 = jnp.clip(jnp.floor((center - c(pmin)) / c(step) + c(0.5)), 0, G - 1)
+        d0 = c(pmin) + j0 * c(step) - center
+        inv2s2 = c(1.0) / (c(2.0) * sigma * sigma)
+        peak = d0 * d0 * inv2s2
+        if grid_draw == "exp":
+            ws = []
+            for k in range(G):
+                d = c(pmin + k * step) - center
+                ws.append(exp(peak - d * d * inv2s2))
+            total = ws[0]
+            for w in ws[1:]:
+                total = total + w
+            target = u * total
+            cum = c(0.0)
+            count = jnp.int32(0)
+            for w in ws:
+                cum = cum + w
+                count = count + (cum < target).astype(jnp.int32)
+            j = jnp.minimum(count, G - 1)
+        else:
+            right = exp(-(c(2.0) * d0 * c(step) + c(step * step)) * inv2s2)
+            left = exp((c(2.0) * d0 * c(step) - c(step * step)) * inv2s2)
+            q2 = exp(-c(2.0 * step * step) * inv2s2)
+            jj = j0.astype(jnp.int32)
+            # Offsets -(G-1)..(G-1) from j0, in grid order; those off the grid weigh 0.
+            wr = [c(1.0)]
+            w, ratio = c(1.0), right
+            for _o in range(1, G):
+                w = w * ratio
+                ratio = ratio * q2
+                wr.append(w)
+            wl = []
+            w, ratio = c(1.0), left
+            for _o in range(1, G):
+                w = w * ratio
+                ratio = ratio * q2
+                wl.append(w)
+            zero = c(0.0)
+            seq = [jnp.where(jj >= o, wl[o - 1], zero) for o in range(G - 1, 0, -1)]
+            seq += [wr[0]] + [jnp.where(jj + o <= G - 1, wr[o], zero) for o in range(1, G)]
+            total = seq[0]
+            for w in seq[1:]:
+                total = total + w
+            target = u * total
+            cum = zero
+            count = jnp.int32(0)
+            for w in seq:
+                cum = cum + w
+                count = count + (cum < target).astype(jnp.int32)
+            j = jnp.minimum(jj + count - (G - 1), G - 1)
+        # Every weight underflowed (the centre far off the grid, sigma small): the last point.
+        return jnp.where(peak > c(745.14), G - 1, j).astype(jnp.int32)  # exp(-745.14) = 0
+
+    def decide(q: tuple, act: tuple, m1: Any, kz: Any) -> tuple:
+        beta = jnp.maximum(c(0.0), m1 + c(2.0))
+        z = [jnp.minimum(beta * qj, c(700.0)) for qj in q]
+        zmax = z[0]
+        for zj in z[1:]:
+            zmax = jnp.maximum(zmax, zj)
+        w = [exp(zj - zmax) for zj in z]
+        kz = kz + u64(GOLDEN)
+        u1 = to_unit(mix64(kz))
+        kz = kz + u64(GOLDEN)
+        u2 = to_unit(mix64(kz))
+        total = w[0]
+        for wj in w[1:]:
+            total = total + wj
+        target = u1 * total
+        cum = c(0.0)
+        count = jnp.int32(0)
+        for wj in w:
+            cum = cum + wj
+            count = count + (cum < target).astype(jnp.int32)
+        a = jnp.minimum(count, A - 1)
+        center = act[0]
+        for k in range(1, A):
+            center = jnp.where(a == k, act[k], center)
+        sigma = jnp.maximum(c(sigma_max) / (c(1.0) + c(19.0) * exp(c(gain) * m1)), c(0.1))
+        j = grid_index(center, sigma, u2)
+        return a, j, kz
+
+    def step_run(state: tuple, xs: tuple) -> tuple:
+        q, act, v, e, r_s, r_l, m1, a, j, sum_e, kz = state
+        a_opt, mu_opt = xs
+        theta = c(pmin) + j.astype(dt) * c(step)
+        d = theta - mu_opt
+        h = c(2.0) * (exp(-(d * d) * c(inv2w2)) - c(0.5))
         e_new = jnp.where(a == a_opt,
-                          jnp.where(h >= 0.0, e + eta1 * h * (e_max - e),
-                                    e - eta2 * h * (e_min - e)),
-                          e + eta2 * (e_min - e))
-        r = (1.0 - lam) * (e_new - centre) / half + lam * 2.0 * (e_new - e)
-        r_short = r_short + (r - r_short) / tau1
-        r_long = r_long + (r_short - r_long) / tau2
-        m1 = m1 + mu * (r_short - r_long)
-        Q = W[:A] @ f
-        v = W[2 * A] @ f
-        dq = r + g * jnp.max(Q) - Q[a]
-        delta = r + g * v - v
-        err = theta - W[A + a] @ f
-        W = W.at[a].add(aq * dq * f).at[2 * A].add(ac * delta * f).at[A + a].add(
-            aa * delta * err * f)
-        a, j = decide(W, m1, u)
-        return (W, e_new, r_short, r_long, m1, a, j, sum_e + e_new)
+                          jnp.where(h >= c(0.0), e + c(eta1) * h * (c(e_max) - e),
+                                    e - c(eta2) * h * (c(e_min) - e)),
+                          e + c(eta2) * (c(e_min) - e))
+        r = (c(1.0 - lam) * (e_new - c(centre)) / c(half)
+             + c(lam) * c(2.0) * (e_new - e))
+        sum_e = sum_e + e_new
+        r_s = r_s + (r - r_s) / c(tau1)
+        r_l = r_l + (r_s - r_l) / c(tau2)
+        m1 = m1 + c(mu) * (r_s - r_l)
+        qmax = q[0]
+        q_a, act_a = q[0], act[0]
+        for k in range(1, A):
+            qmax = jnp.maximum(qmax, q[k])
+            q_a = jnp.where(a == k, q[k], q_a)
+            act_a = jnp.where(a == k, act[k], act_a)
+        dq = r + c(g) * qmax - q_a
+        delta = r + c(g) * v - v
+        err = theta - act_a
+        q_step = c(aq) * dq * c(ff)
+        a_step = c(aa) * delta * err * c(ff)
+        q = tuple(jnp.where(a == k, q[k] + q_step, q[k]) for k in range(A))
+        act = tuple(jnp.where(a == k, act[k] + a_step, act[k]) for k in range(A))
+        v = v + c(ac) * delta * c(ff)
+        a, j, kz = decide(q, act, m1, kz)
+        return (q, act, v, e_new, r_s, r_l, m1, a, j, sum_e, kz)
 
-    step_runs = jax.vmap(run_step, in_axes=(0, None, None, 0))
-    decide_runs = jax.vmap(decide, in_axes=(0, 0, 0))
+    a_star = jnp.asarray(a_star_np, dtype=jnp.int32)  # 0-based, as a in the step
+    mu_star = jnp.asarray(mu_star_np, dtype=dt)
 
-    def simulate(key, runs):
-        k0, k1 = jax.random.split(key)
-        W = jnp.zeros((runs, 2 * A + 1, f.shape[0]), dtype=dt)
-        zeros = jnp.zeros(runs, dtype=dt)
-        u0 = jax.random.uniform(k0, (runs, 2), dtype=dt)
-        m1 = zeros
-        a, j = decide_runs(W, m1, u0)
-        state = (W, zeros + e0, zeros, zeros, m1, a, j, zeros)
+    def one_run(key: Any) -> Any:
+        zero = c(0.0)
+        q = tuple(zero for _ in range(A))
+        act = tuple(zero for _ in range(A))
+        a, j, kz = decide(q, act, zero, key)
+        state = (q, act, zero, c(e0), zero, zero, zero, a, j, zero, kz)
+        state, _ = lax.scan(lambda s, x: (step_run(s, x), None), state, (a_star, mu_star),
+                            unroll=unroll)
+        return (state[9] + c(e0)) / c(T + 1)
 
-        def body(state, xs):
-            t, a_opt, mu_opt = xs
-            u = jax.random.uniform(jax.random.fold_in(k1, t), (runs, 2), dtype=dt)
-            return step_runs(state, a_opt, mu_opt, u), None
+    def keys(seed: Any, run_ids: Any) -> Any:
+        k = mix64(seed + u64(GOLDEN))
+        k = mix64(k ^ run_ids)
+        return mix64(k + u64(1) * u64(GOLDEN))  # stream 0, the agent's (engagerl.rng)
 
-        ts = jnp.arange(a_star.shape[0])
-        state, _ = jax.lax.scan(body, state, (ts, a_star, mu_star))
-        return (state[7] + e0) / (a_star.shape[0] + 1)
+    batched = jax.vmap(one_run)
 
-    return jax.jit(simulate, static_argnums=1)
+    def run_block(seed: Any, run_ids: Any) -> Any:
+        return batched(keys(seed, run_ids))
 
+    fn = jax.pmap(run_block, in_axes=(None, 0)) if devices > 1 else jax.jit(run_block)
+    compiled: dict[int, Any] = {}
 
-__all__ = ["make_meta", "np"]
+    def ids_of(runs: int) -> np.ndarray:
+        if runs % devices:
+            raise ValueError(f"runs ({runs}) must be a multiple of devices ({devices})")
+        ids = np.arange(runs, dtype=np.uint64)
+        return ids.reshape(devices, runs // devices) if devices > 1 else ids
+
+    def compile_for(runs: int) -> None:
+        """Compile for this many runs (a later run(seed, runs) then only executes)."""
+        if runs not in compiled:
+            compiled[runs] = fn.lower(np.uint64(0), ids_of(runs)).compile()
+
+    def run(seed: int, runs: int) -> Any:
+        compile_for(runs)
+        return compiled[runs](np.uint64(seed), ids_of(runs)).reshape(runs)
+
+    run.compile = compile_for  # type: ignore[attr-defined]
+    return run
