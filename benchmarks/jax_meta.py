@@ -71,7 +71,7 @@ def arith_exp(x: Any) -> Any:
 
 def make_meta(params: dict[str, float], task: Any, features: Any, dtype: str, *,
               grid_draw: str | None = None, unroll: int = 1, devices: int = 1,
-              fast_exp: bool | None = None) -> Callable[[int, int], Any]:
+              fast_exp: bool | None = None, block: int = 5000) -> Callable[[int, int], Any]:
     """A function run(seed, runs) -> the per-run mean engagement (a jax array, not waited on).
 
     Run i draws from the agent stream of (seed, i), as the kernel's run i does.
@@ -81,7 +81,9 @@ def make_meta(params: dict[str, float], task: Any, features: Any, dtype: str, *,
     The defaults (None) are the faster choice of each for the dtype, as measured on the
     project's 2-core machine: float32 'exp' with XLA's exponential, float64 'ratio' with
     the arithmetic one. ``unroll`` is lax.scan's (1 was the fastest: 2 halved the rate).
-    ``devices``: see the module docstring.
+    ``devices``: see the module docstring. ``block``: runs per chunk on a device, the
+    chunks one after another (at R = 10^5 a device's 50 000 runs in one chunk ran at 0.8x
+    the rate of chunks of 5000, whose state stays in cache).
     """
     import jax
     import jax.numpy as jnp
@@ -268,17 +270,20 @@ def make_meta(params: dict[str, float], task: Any, features: Any, dtype: str, *,
 
     batched = jax.vmap(one_run)
 
-    def run_block(seed: Any, run_ids: Any) -> Any:
-        return batched(keys(seed, run_ids))
+    def run_block(seed: Any, run_ids: Any) -> Any:  # run_ids: (chunks, runs per chunk)
+        return lax.map(lambda ids: batched(keys(seed, ids)), run_ids)
 
     fn = jax.pmap(run_block, in_axes=(None, 0)) if devices > 1 else jax.jit(run_block)
     compiled: dict[int, Any] = {}
 
     def ids_of(runs: int) -> np.ndarray:
-        if runs % devices:
-            raise ValueError(f"runs ({runs}) must be a multiple of devices ({devices})")
-        ids = np.arange(runs, dtype=np.uint64)
-        return ids.reshape(devices, runs // devices) if devices > 1 else ids
+        """Run ids 0..runs-1 as (devices, chunks, runs per chunk), padded with ids >= runs
+        (computed, then dropped) so that every chunk has the same size."""
+        per_dev = -(-runs // devices)
+        chunks = max(1, -(-per_dev // block))
+        size = -(-per_dev // chunks)
+        ids = np.arange(devices * chunks * size, dtype=np.uint64)
+        return ids.reshape(devices, chunks, size) if devices > 1 else ids.reshape(chunks, size)
 
     def compile_for(runs: int) -> None:
         """Compile for this many runs (a later run(seed, runs) then only executes)."""
@@ -287,7 +292,7 @@ def make_meta(params: dict[str, float], task: Any, features: Any, dtype: str, *,
 
     def run(seed: int, runs: int) -> Any:
         compile_for(runs)
-        return compiled[runs](np.uint64(seed), ids_of(runs)).reshape(runs)
+        return compiled[runs](np.uint64(seed), ids_of(runs)).reshape(-1)[:runs]
 
     run.compile = compile_for  # type: ignore[attr-defined]
     return run

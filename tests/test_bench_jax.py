@@ -54,9 +54,13 @@ def test_float64_runs_are_the_kernels(grid_draw, fast_exp):
 
 
 def test_run_depends_only_on_seed_and_index():
+    """Alone, in a larger batch or in padded chunks of 7 runs: run i gives the same result."""
     task = TaskConfig(blocks=1, block_length=200)
     fn = jax_meta.make_meta(PARAMS, task, TCDS_FEATURES, "float32")
-    assert np.array_equal(np.asarray(fn(5, 24))[:10], np.asarray(fn(5, 10)))
+    chunked = jax_meta.make_meta(PARAMS, task, TCDS_FEATURES, "float32", block=7)
+    whole = np.asarray(fn(5, 24))
+    assert np.array_equal(whole[:10], np.asarray(fn(5, 10)))
+    assert np.array_equal(whole, np.asarray(chunked(5, 24)))
     assert not np.array_equal(np.asarray(fn(6, 10)), np.asarray(fn(5, 10)))
 
 
