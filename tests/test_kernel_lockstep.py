@@ -84,7 +84,7 @@ def _direct(model: str, runs: int, lanes: int, run_ids: np.ndarray | None = None
 
 def test_result_independent_of_block_size_and_threads():
     ref = _direct("meta", 45, 16)
-    for lanes in (1, 3, 8, 45):
+    for lanes in (1, 3, 8, 13):
         got = _direct("meta", 45, lanes)
         np.testing.assert_array_equal(got[0], ref[0], err_msg=f"lanes={lanes}")
         np.testing.assert_array_equal(got[1], ref[1])

@@ -92,7 +92,6 @@ from engagerl.task import (
     T_PMIN,
     T_STEP,
     T_WIDTH,
-    engagement_step,
     reengagement,
     reward,
 )
@@ -119,6 +118,17 @@ def _int_bits_as_float(typingctx, x):
     return types.float64(types.int64), codegen
 
 
+@intrinsic
+def _fma(typingctx, a, b, c):
+    """a * b + c rounded once (llvm.fma: one instruction where the CPU has FMA, and it
+    vectorises; the same bits in a vector lane as in a scalar one)."""
+    def codegen(context, builder, signature, args):
+        d = ir.DoubleType()
+        fn = builder.module.declare_intrinsic("llvm.fma", [d], ir.FunctionType(d, [d, d, d]))
+        return builder.call(fn, args)
+    return types.float64(types.float64, types.float64, types.float64), codegen
+
+
 _LOG2E = 1.4426950408889634
 _LN2_HI = 6.93147180369123816490e-01  # fdlibm's split of ln 2: n * hi is exact for |n| < 2^20
 _LN2_LO = 1.90821492927058770002e-10
@@ -130,7 +140,8 @@ def vexp(x: float) -> float:
     """exp(x), within 2 ulp of libm, from arithmetic only (so loops over it vectorise).
 
     x = k ln 2 + r with |r| <= ln 2 / 2 (Cody and Waite's two-part ln 2); exp(r) by its
-    Taylor polynomial to degree 13 (truncation below 1e-17 relative); times 2^k built from
+    Taylor polynomial to degree 13 (truncation below 1e-17 relative), Horner's scheme in
+    fused multiply-adds; times 2^k built from
     the exponent bits in two halves, so that gradual underflow and overflow to inf come out
     as in libm. NaN gives NaN.
     """
@@ -138,19 +149,19 @@ def vexp(x: float) -> float:
     kf = (x * _LOG2E + _SHIFTER) - _SHIFTER
     r = (x - kf * _LN2_HI) - kf * _LN2_LO
     p = 1.0 / 6227020800.0
-    p = p * r + 1.0 / 479001600.0
-    p = p * r + 1.0 / 39916800.0
-    p = p * r + 1.0 / 3628800.0
-    p = p * r + 1.0 / 362880.0
-    p = p * r + 1.0 / 40320.0
-    p = p * r + 1.0 / 5040.0
-    p = p * r + 1.0 / 720.0
-    p = p * r + 1.0 / 120.0
-    p = p * r + 1.0 / 24.0
-    p = p * r + 1.0 / 6.0
-    p = p * r + 0.5
-    p = p * r + 1.0
-    p = p * r + 1.0
+    p = _fma(p, r, 1.0 / 479001600.0)
+    p = _fma(p, r, 1.0 / 39916800.0)
+    p = _fma(p, r, 1.0 / 3628800.0)
+    p = _fma(p, r, 1.0 / 362880.0)
+    p = _fma(p, r, 1.0 / 40320.0)
+    p = _fma(p, r, 1.0 / 5040.0)
+    p = _fma(p, r, 1.0 / 720.0)
+    p = _fma(p, r, 1.0 / 120.0)
+    p = _fma(p, r, 1.0 / 24.0)
+    p = _fma(p, r, 1.0 / 6.0)
+    p = _fma(p, r, 0.5)
+    p = _fma(p, r, 1.0)
+    p = _fma(p, r, 1.0)
     k = np.int64(kf)
     k1 = k >> 1
     k2 = k - k1
@@ -167,46 +178,95 @@ def vsigmoid_width(sigma_max: float, x: float) -> float:
 
 
 # ---------------------------------------------------------------------------------------
-# The grid draw of every lane (kernel.draw_grid, lane by lane the same operations).
-@numba.njit(cache=True, inline="always", error_model="numpy")
-def draw_grid_lanes(center, sigma, u, pmin, step, n_grid, j_out, buf, wk):
-    """Grid index drawn for each lane into ``j_out`` (kernel.draw_grid's algorithm).
+# The block loop.
+#
+# Every number a lane keeps is one element of a single array ``Z`` of rows of ROW floats
+# (row r, lane ln at Z[r, ln]), the rows at fixed offsets (the R_* constants). With one
+# array and a constant row length, the compiler sees that two rows never overlap (their
+# distance is a multiple of ROW known at compile time) and vectorises every lane loop
+# without run-time overlap checks; with one array per quantity it needs a check per pair
+# of arrays, gives up past eight of them, and the loop stays scalar. The lane count is a
+# run-time argument (<= ROW) so that the lane loops are vectorised rather than unrolled.
+# The lane loops hold no branches: each value is computed and the lane's one selected.
+ROW = 16
+"""Row length of the block's state (the largest lane count)."""
+MAX_A = 8
+"""Actions the lockstep path covers (more: the scalar path)."""
+MAX_F = 4
+"""Non-zero state features it covers."""
 
-    The exponentials of every lane are taken together (vectorised); then each lane whose
-    neighbours carry weight builds its weights from the neighbour ratios and finds the
-    first cumulative weight reaching u (multiplications only). ``buf`` (n_grid) and ``wk``
-    (at least 4 x LANES) are scratch space.
+(R_RSHORT, R_RLONG, R_RHAT, R_M1, R_M2, R_E, R_R, R_V, R_TOTAL, R_BETA, R_SIGMA, R_THETA,
+ R_SUME, R_SUMR, R_CENTER, R_U, R_S2A, R_QMAX, R_QSA, R_ACTA, R_DQ, R_DELTA, R_STEPA, R_C,
+ R_A, R_J, R_D0, R_RAT, R_LRAT, R_Q2, R_SLOW, R_W) = range(32)
+(R_GAMMA, R_ALPHA_Q, R_ALPHA_C, R_ALPHA_A, R_BETA_FIX, R_SIGMA_FIX, R_GAIN, R_BONUS, R_MU,
+ R_TAU1, R_TAU2) = range(32, 43)
+R_Q = 48
+R_ACT = R_Q + MAX_A
+R_S2Q = R_ACT + MAX_A
+R_WGT = R_S2Q + MAX_A
+R_WV = R_WGT + MAX_A
+R_WQ = R_WV + MAX_F
+R_WA = R_WQ + MAX_A * MAX_F
+N_ROWS = R_WA + MAX_A * MAX_F
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _draw_grid_block(Z, u, buf, L, pmin, step, n_grid):
+    """kernel.draw_grid for every lane: the grid index into Z[R_J] (as a float).
+
+    Lane by lane the same operations as the scalar draw. Its tests and exponentials are
+    taken for all lanes at once (vectorised); the common case (both neighbours of the
+    nearest point negligible) needs nothing more, and the rare ones (every weight zero, or
+    the right neighbour's ratio zero) are taken lane by lane. A lane whose
+    neighbours carry weight then builds its weights from the neighbour ratios and finds the
+    first cumulative weight reaching u (multiplications only, lane by lane: the lanes'
+    weights span different grid points). ``buf`` (n_grid) is scratch space.
     """
-    L = center.shape[0]
-    j0 = wk[0]
-    ratio = wk[1]
-    lrat = wk[2]
-    q2 = wk[3]
     n_slow = 0
+    n_deep = 0
     for ln in range(L):
-        jj = math.floor((center[ln] - pmin) / step + 0.5)
+        center = Z[R_CENTER, ln]
+        sg = Z[R_SIGMA, ln]
+        jj = math.floor((center - pmin) / step + 0.5)
         jj = min(max(jj, 0.0), n_grid - 1.0)
-        d0 = pmin + jj * step - center[ln]
-        inv2s2 = 1.0 / (2.0 * sigma[ln] * sigma[ln])
+        d0 = pmin + jj * step - center
+        inv2s2 = 1.0 / (2.0 * sg * sg)
         peak = -d0 * d0 * inv2s2
-        under = (peak < -700.0) & (vexp(peak) == 0.0)
+        deep = peak < -700.0  # (then exp(peak) may underflow to 0: every weight is 0)
         fast = (step * step - 2.0 * abs(d0) * step) * inv2s2 > _LN_GRID_TINY
-        right = vexp(-(2.0 * d0 * step + step * step) * inv2s2)
-        qq = vexp(-2.0 * step * step * inv2s2)
-        alt = vexp((2.0 * d0 * step - step * step) * inv2s2)
-        slow = not (under | fast)
-        j0[ln] = jj
-        j_out[ln] = n_grid - 1 if under else np.int64(jj)
-        ratio[ln] = right if slow else 0.0  # 0: no weight passes, the lane is done
-        lrat[ln] = (qq / right if right > 0.0 else alt) if slow else 0.0
-        q2[ln] = qq
-        n_slow += 1 if slow else 0
+        Z[R_J, ln] = jj
+        Z[R_SLOW, ln] = 0.0 if fast else 1.0
+        Z[R_W, ln] = inv2s2
+        Z[R_D0, ln] = d0
+        Z[R_C, ln] = peak
+        n_slow += 0 if fast else 1
+        n_deep += 1 if deep else 0
+    if n_deep > 0:  # rare: the lanes whose every weight underflows draw the last point
+        for ln in range(L):
+            peak = Z[R_C, ln]
+            if peak < -700.0 and vexp(peak) == 0.0:
+                Z[R_J, ln] = n_grid - 1.0
+                n_slow -= 1 if Z[R_SLOW, ln] != 0.0 else 0
+                Z[R_SLOW, ln] = 0.0
     if n_slow == 0:
         return
     for ln in range(L):
-        if ratio[ln] == 0.0 and lrat[ln] == 0.0:
-            continue
-        j_out[ln] = _scan_grid(buf, int(j0[ln]), ratio[ln], lrat[ln], q2[ln], u[ln], n_grid)
+        d0 = Z[R_D0, ln]
+        inv2s2 = Z[R_W, ln]
+        right = vexp(-(2.0 * d0 * step + step * step) * inv2s2)  # w[j0+1] / w[j0]
+        qq = vexp(-2.0 * step * step * inv2s2)
+        Z[R_RAT, ln] = right
+        Z[R_LRAT, ln] = qq / right
+        Z[R_Q2, ln] = qq
+    for ln in range(L):
+        if Z[R_SLOW, ln] != 0.0:
+            right = Z[R_RAT, ln]
+            left = Z[R_LRAT, ln]
+            if not right > 0.0:  # w[j0+1] underflowed: w[j0-1] / w[j0] directly
+                d0 = Z[R_D0, ln]
+                left = vexp((2.0 * d0 * step - step * step) * Z[R_W, ln])
+            Z[R_J, ln] = _scan_grid(buf, int(Z[R_J, ln]), right, left, Z[R_Q2, ln], u[ln],
+                                    n_grid)
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy")
@@ -246,21 +306,18 @@ def _scan_grid(buf, j0, right, left, q2, u, n_grid):
     return hi
 
 
-# ---------------------------------------------------------------------------------------
-# The block loop.
 @numba.njit(cache=True, parallel=True, error_model="numpy")
 def simulate_lockstep(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s_val,
                       n_actions, sigma2q_init, out_e, out_r, trace, lanes):
-    """kernel.simulate_batch for the models :func:`supports` covers, ``lanes`` runs at a time.
-
-    The lane count is an argument, not a constant, on purpose: a loop of a known short
-    trip count is unrolled by the compiler before it can be vectorised.
-    """
+    """kernel.simulate_batch for the models :func:`supports` covers, ``lanes`` runs at a time
+    (1 to :data:`ROW`); the result does not depend on ``lanes``."""
     R = params.shape[0]
     T = a_star.shape[0]
     L = lanes
     A = n_actions
     F = s_idx.shape[0]
+    if L < 1 or L > ROW or A > MAX_A or F > MAX_F:
+        raise ValueError("lockstep: lanes must lie in 1..16, n_actions <= 8, features <= 4")
     pmin = tv[T_PMIN]
     pmax = tv[T_PMAX]
     step = tv[T_STEP]
@@ -282,245 +339,258 @@ def simulate_lockstep(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s
     need_m1 = opts[O_NEED_M1] != 0
     need_m2 = opts[O_NEED_M2] != 0
     sigma_trend = opts[O_SIGMA_TREND] != 0
+    bonus_values = values_rule == V_Q_SIGMA2
     record = trace.shape[2] == T + 1
     n_blocks = (R + L - 1) // L
     for b in numba.prange(n_blocks):
         i0 = b * L
-        # Per-run parameters as rows over the lanes (a short last block repeats its last run).
-        pl = np.empty((9, L))
-        key = np.empty(L, dtype=np.uint64)
-        for ln in range(L):
-            i = min(i0 + ln, R - 1)
-            pl[0, ln] = params[i, P_GAMMA]
-            pl[1, ln] = params[i, P_ALPHA_Q]
-            pl[2, ln] = params[i, P_ALPHA_C]
-            pl[3, ln] = params[i, P_ALPHA_A]
-            pl[4, ln] = params[i, P_BETA]
-            pl[5, ln] = params[i, P_SIGMA]
-            pl[6, ln] = params[i, P_GAIN]
-            pl[7, ln] = params[i, P_BONUS]
-            pl[8, ln] = params[i, P_MU]
-            key[ln] = stream_key(seed, run_ids[i], np.uint64(0))
-        tau1 = np.empty(L)
-        tau2 = np.empty(L)
-        for ln in range(L):
-            i = min(i0 + ln, R - 1)
-            tau1[ln] = params[i, P_TAU1]
-            tau2[ln] = params[i, P_TAU2]
-        gamma = pl[0]
-        alpha_q = pl[1]
-        alpha_c = pl[2]
-        alpha_a = pl[3]
-        beta_fixed = pl[4]
-        sigma_fixed = pl[5]
-        gain = pl[6]
-        bonus = pl[7]
-        mu = pl[8]
-        # Learned state: weights on the state's non-zero features, outputs, scalars.
-        wq = np.zeros((A, F, L))
-        wa = np.zeros((A, F, L))
-        wv = np.zeros((F, L))
-        q = np.zeros((A, L))
-        act = np.zeros((A, L))
-        s2q = np.full((A, L), sigma2q_init)
-        wgt = np.empty((A, L))
-        st = np.zeros((16, L))
-        r_short = st[0]
-        r_long = st[1]
-        r_hat = st[2]
-        m1 = st[3]
-        m2 = st[4]
-        e = st[5]
-        rr = st[6]
-        v_now = st[7]
-        total = st[8]
-        beta = st[9]
-        sigma = st[10]
-        theta = st[11]
-        sum_e = st[12]
-        sum_r = st[13]
-        center = st[14]
-        u = st[15]
-        tmp = np.zeros((8, L))
-        a = np.zeros(L, dtype=np.int64)
-        jt = np.zeros(L, dtype=np.int64)
-        buf = np.zeros(n_grid)
+        Z = np.zeros((N_ROWS, ROW))
+        key = np.empty(ROW, dtype=np.uint64)
+        u = np.empty(ROW)
         h_tab = np.empty(n_grid)
+        buf = np.empty(n_grid)
         mu_tab = np.nan
+        # Per-run parameters (a short last block repeats its last run).
         for ln in range(L):
-            e[ln] = e0
+            i = min(i0 + ln, R - 1)
+            Z[R_GAMMA, ln] = params[i, P_GAMMA]
+            Z[R_ALPHA_Q, ln] = params[i, P_ALPHA_Q]
+            Z[R_ALPHA_C, ln] = params[i, P_ALPHA_C]
+            Z[R_ALPHA_A, ln] = params[i, P_ALPHA_A]
+            Z[R_BETA_FIX, ln] = params[i, P_BETA]
+            Z[R_SIGMA_FIX, ln] = params[i, P_SIGMA]
+            Z[R_GAIN, ln] = params[i, P_GAIN]
+            Z[R_BONUS, ln] = params[i, P_BONUS]
+            Z[R_MU, ln] = params[i, P_MU]
+            Z[R_TAU1, ln] = params[i, P_TAU1]
+            Z[R_TAU2, ln] = params[i, P_TAU2]
+            key[ln] = stream_key(seed, run_ids[i], np.uint64(0))
+            Z[R_E, ln] = e0
+            for j in range(A):
+                Z[R_S2Q + j, ln] = sigma2q_init
         for t in range(-1, T):
             if t >= 0:
                 # -- phase 1: the task answers (a, theta): H from a table shared by the block
-                a_opt = a_star[t]
+                a_opt = float(a_star[t])
                 mu_opt = mu_star[t]
                 if mu_opt != mu_tab:
                     for j in range(n_grid):
                         h_tab[j] = reengagement(pmin + j * step, mu_opt, width)
                     mu_tab = mu_opt
                 for ln in range(L):
-                    e_new = engagement_step(e[ln], a[ln] == a_opt, h_tab[jt[ln]], eta1, eta2,
-                                            e_min, e_max)
-                    rr[ln] = reward(e_new, e[ln], lam, e_min, e_max)
-                    e[ln] = e_new
-                    sum_e[ln] += e_new
-                    sum_r[ln] += rr[ln]
+                    e = Z[R_E, ln]
+                    h = h_tab[np.int64(Z[R_J, ln])]
+                    up = e + eta1 * h * (e_max - e)  # engagement_step, each case computed
+                    down = e - eta2 * h * (e_min - e)
+                    miss = e + eta2 * (e_min - e)
+                    hit = up if h >= 0.0 else down
+                    e_new = hit if Z[R_A, ln] == a_opt else miss
+                    r = reward(e_new, e, lam, e_min, e_max)
+                    Z[R_R, ln] = r
+                    Z[R_E, ln] = e_new
+                    Z[R_SUME, ln] += e_new
+                    Z[R_SUMR, ln] += r
                 # -- phase 2: meta-learning (Eq. 7) --
                 if need_m1 or need_m2:
                     for ln in range(L):
-                        r_short[ln] += (rr[ln] - r_short[ln]) / tau1[ln]
+                        Z[R_RSHORT, ln] += (Z[R_R, ln] - Z[R_RSHORT, ln]) / Z[R_TAU1, ln]
                 if need_m1:
                     for ln in range(L):
-                        r_long[ln] += (r_short[ln] - r_long[ln]) / tau2[ln]
-                        m1[ln] += mu[ln] * (r_short[ln] - r_long[ln])
+                        Z[R_RLONG, ln] += (Z[R_RSHORT, ln] - Z[R_RLONG, ln]) / Z[R_TAU2, ln]
+                        Z[R_M1, ln] += Z[R_MU, ln] * (Z[R_RSHORT, ln] - Z[R_RLONG, ln])
                 if need_m2:
                     for ln in range(L):
-                        r_hat[ln] += (rr[ln] - r_hat[ln]) / tau2[ln]
-                        m2[ln] += mu[ln] * (r_short[ln] - r_hat[ln])
+                        Z[R_RHAT, ln] += (Z[R_R, ln] - Z[R_RHAT, ln]) / Z[R_TAU2, ln]
+                        Z[R_M2, ln] += Z[R_MU, ln] * (Z[R_RSHORT, ln] - Z[R_RHAT, ln])
                 # -- phase 3: learn (s' = s: the decision's outputs serve) --
-                qmax = tmp[0]
-                q_sa = tmp[1]
-                act_a = tmp[2]
-                dq = tmp[3]
-                delta = tmp[4]
-                step_a = tmp[5]
                 for ln in range(L):
-                    qmax[ln] = -np.inf
+                    Z[R_QMAX, ln] = -np.inf
                 for j in range(A):
+                    fj = float(j)
                     for ln in range(L):
-                        qmax[ln] = max(qmax[ln], q[j, ln])
-                        q_sa[ln] = q[j, ln] if a[ln] == j else q_sa[ln]
-                        act_a[ln] = act[j, ln] if a[ln] == j else act_a[ln]
+                        qj = Z[R_Q + j, ln]
+                        on = Z[R_A, ln] == fj
+                        Z[R_QMAX, ln] = max(Z[R_QMAX, ln], qj)
+                        Z[R_QSA, ln] = qj if on else Z[R_QSA, ln]
+                        Z[R_ACTA, ln] = Z[R_ACT + j, ln] if on else Z[R_ACTA, ln]
                 for ln in range(L):
-                    dq[ln] = rr[ln] + gamma[ln] * qmax[ln] - q_sa[ln]
-                    delta[ln] = rr[ln] + gamma[ln] * v_now[ln] - v_now[ln]
-                    err = theta[ln] - act_a[ln]
+                    r = Z[R_R, ln]
+                    v = Z[R_V, ln]
+                    gamma = Z[R_GAMMA, ln]
+                    Z[R_DQ, ln] = r + gamma * Z[R_QMAX, ln] - Z[R_QSA, ln]
+                    delta = r + gamma * v - v
+                    Z[R_DELTA, ln] = delta
+                    err = Z[R_THETA, ln] - Z[R_ACTA, ln]
+                    alpha_a = Z[R_ALPHA_A, ln]
                     if cacla:
-                        step_a[ln] = alpha_a[ln] * err if delta[ln] > 0.0 else 0.0
+                        s_pos = alpha_a * err
+                        Z[R_STEPA, ln] = s_pos if delta > 0.0 else 0.0
                     else:
-                        step_a[ln] = alpha_a[ln] * delta[ln] * err
+                        Z[R_STEPA, ln] = alpha_a * delta * err
                 if need_s2q:
                     for j in range(A):
+                        fj = float(j)
                         for ln in range(L):
-                            new = (1.0 - alpha_q[ln]) * s2q[j, ln] + alpha_q[ln] * dq[ln] * dq[ln]
-                            s2q[j, ln] = new if a[ln] == j else s2q[j, ln]
+                            aq = Z[R_ALPHA_Q, ln]
+                            dq = Z[R_DQ, ln]
+                            old = Z[R_S2Q + j, ln]
+                            new = (1.0 - aq) * old + aq * dq * dq
+                            Z[R_S2Q + j, ln] = new if Z[R_A, ln] == fj else old
                 for k in range(F):
                     f = s_val[k]
                     for ln in range(L):
-                        wv[k, ln] += alpha_c[ln] * delta[ln] * f
+                        Z[R_WV + k, ln] += Z[R_ALPHA_C, ln] * Z[R_DELTA, ln] * f
                     for j in range(A):
+                        fj = float(j)
                         for ln in range(L):
-                            on = a[ln] == j
-                            wq[j, k, ln] = wq[j, k, ln] + alpha_q[ln] * dq[ln] * f if on else wq[
-                                j, k, ln]
-                            wa[j, k, ln] = wa[j, k, ln] + step_a[ln] * f if on else wa[j, k, ln]
+                            on = Z[R_A, ln] == fj
+                            wq = Z[R_WQ + j * MAX_F + k, ln]
+                            wa = Z[R_WA + j * MAX_F + k, ln]
+                            wq_new = wq + Z[R_ALPHA_Q, ln] * Z[R_DQ, ln] * f
+                            wa_new = wa + Z[R_STEPA, ln] * f
+                            Z[R_WQ + j * MAX_F + k, ln] = wq_new if on else wq
+                            Z[R_WA + j * MAX_F + k, ln] = wa_new if on else wa
             # -- phase 4: decide --
-            # (Lanes innermost, so that these loops are the vectorised ones.)
             for j in range(A):
                 for ln in range(L):
-                    q[j, ln] = 0.0
-                    act[j, ln] = 0.0
+                    Z[R_Q + j, ln] = 0.0
+                    Z[R_ACT + j, ln] = 0.0
                 for k in range(F):
                     f = s_val[k]
                     for ln in range(L):
-                        q[j, ln] += f * wq[j, k, ln]
-                        act[j, ln] += f * wa[j, k, ln]
+                        Z[R_Q + j, ln] += f * Z[R_WQ + j * MAX_F + k, ln]
+                        Z[R_ACT + j, ln] += f * Z[R_WA + j * MAX_F + k, ln]
             for ln in range(L):
-                v_now[ln] = 0.0
+                Z[R_V, ln] = 0.0
             for k in range(F):
                 f = s_val[k]
                 for ln in range(L):
-                    v_now[ln] += f * wv[k, ln]
-            for ln in range(L):
-                if beta_rule == B_META1:
-                    beta[ln] = max(0.0, m1[ln] + 2.0)
-                elif beta_rule == B_META2:
-                    beta[ln] = max(0.0, m2[ln] + 2.0)
-                else:
-                    beta[ln] = beta_fixed[ln]
-                total[ln] = 0.0
-            for j in range(A):
+                    Z[R_V, ln] += f * Z[R_WV + k, ln]
+            if beta_rule == B_META1:
                 for ln in range(L):
-                    v = q[j, ln] + bonus[ln] * s2q[j, ln] if values_rule == V_Q_SIGMA2 else q[j, ln]
-                    x = vexp(min(beta[ln] * v, LOGIT_CAP))  # Eq. 3, as the original: no shift
-                    wgt[j, ln] = x
-                    total[ln] += x
+                    Z[R_BETA, ln] = max(0.0, Z[R_M1, ln] + 2.0)
+            elif beta_rule == B_META2:
+                for ln in range(L):
+                    Z[R_BETA, ln] = max(0.0, Z[R_M2, ln] + 2.0)
+            else:
+                for ln in range(L):
+                    Z[R_BETA, ln] = Z[R_BETA_FIX, ln]
             for ln in range(L):
-                if not (total[ln] > 0.0 and total[ln] < np.inf):  # shift by the max (rare)
+                Z[R_TOTAL, ln] = 0.0
+            for j in range(A):
+                if bonus_values:
+                    for ln in range(L):
+                        v = Z[R_Q + j, ln] + Z[R_BONUS, ln] * Z[R_S2Q + j, ln]
+                        x = vexp(min(Z[R_BETA, ln] * v, LOGIT_CAP))  # Eq. 3: no shift
+                        Z[R_WGT + j, ln] = x
+                        Z[R_TOTAL, ln] += x
+                else:
+                    for ln in range(L):
+                        x = vexp(min(Z[R_BETA, ln] * Z[R_Q + j, ln], LOGIT_CAP))
+                        Z[R_WGT + j, ln] = x
+                        Z[R_TOTAL, ln] += x
+            n_bad = 0
+            for ln in range(L):
+                tot = Z[R_TOTAL, ln]
+                n_bad += 0 if (tot > 0.0 and tot < np.inf) else 1
+            if n_bad > 0:  # every term under- or overflowed in some lane: shift by the max
+                for ln in range(L):
+                    tot = Z[R_TOTAL, ln]
+                    if tot > 0.0 and tot < np.inf:
+                        continue
                     vmax = -np.inf
+                    beta = Z[R_BETA, ln]
                     for j in range(A):
-                        v = (q[j, ln] + bonus[ln] * s2q[j, ln] if values_rule == V_Q_SIGMA2
-                             else q[j, ln])
-                        wgt[j, ln] = beta[ln] * v
-                        vmax = max(vmax, beta[ln] * v)
+                        v = Z[R_Q + j, ln]
+                        if bonus_values:
+                            v = v + Z[R_BONUS, ln] * Z[R_S2Q + j, ln]
+                        Z[R_WGT + j, ln] = beta * v
+                        vmax = max(vmax, beta * v)
                     tot = 0.0
                     for j in range(A):
-                        x = vexp(wgt[j, ln] - vmax)
-                        wgt[j, ln] = x
+                        x = vexp(Z[R_WGT + j, ln] - vmax)
+                        Z[R_WGT + j, ln] = x
                         tot += x
-                    total[ln] = tot
+                    Z[R_TOTAL, ln] = tot
             # The action: the first cumulative weight reaching u * total.
-            c = tmp[6]
             for ln in range(L):
-                key[ln] += GOLDEN
-                u[ln] = to_unit(mix64(key[ln])) * total[ln]
-                c[ln] = 0.0
-                a[ln] = -1
+                k1 = key[ln] + GOLDEN
+                key[ln] = k1
+                Z[R_U, ln] = to_unit(mix64(k1)) * Z[R_TOTAL, ln]
+                Z[R_C, ln] = 0.0
+                Z[R_A, ln] = -1.0
             for j in range(A):
+                fj = float(j)
                 for ln in range(L):
-                    c[ln] += wgt[j, ln]
-                    a[ln] = j if (a[ln] < 0 and c[ln] >= u[ln]) else a[ln]
+                    c = Z[R_C, ln] + Z[R_WGT + j, ln]
+                    Z[R_C, ln] = c
+                    hit = (Z[R_A, ln] < 0.0) & (c >= Z[R_U, ln])
+                    Z[R_A, ln] = fj if hit else Z[R_A, ln]
+            n_bad = 0
             for ln in range(L):
-                if a[ln] < 0:  # rounding left the sum short of the target: last positive weight
-                    for j in range(A - 1, -1, -1):
-                        if wgt[j, ln] > 0.0:
-                            a[ln] = j
-                            break
+                n_bad += 1 if Z[R_A, ln] < 0.0 else 0
+            if n_bad > 0:  # rounding left the sum short of the target: last positive weight
+                for ln in range(L):
+                    if Z[R_A, ln] < 0.0:
+                        for j in range(A - 1, -1, -1):
+                            if Z[R_WGT + j, ln] > 0.0:
+                                Z[R_A, ln] = j
+                                break
             # Its exploration width, floored at 0.1.
-            s2a = tmp[7]
             for ln in range(L):
-                s2a[ln] = 0.0
-                center[ln] = 0.0
+                Z[R_S2A, ln] = 0.0
+                Z[R_CENTER, ln] = 0.0
             for j in range(A):
+                fj = float(j)
                 for ln in range(L):
-                    s2a[ln] = s2q[j, ln] if a[ln] == j else s2a[ln]
-                    center[ln] = act[j, ln] if a[ln] == j else center[ln]
-            for ln in range(L):
-                if sigma_rule == S_FIXED:
-                    sg = sigma_fixed[ln]
-                elif sigma_rule == S_SIGMA2Q:
-                    sg = vsigmoid_width(sigma_max, -gain[ln] * s2a[ln])
-                elif sigma_rule == S_SIGMA2Q_META1:
-                    sg = vsigmoid_width(sigma_max, -gain[ln] * s2a[ln]) + vsigmoid_width(
-                        sigma_max, gain[ln] * m1[ln])
-                else:
+                    on = Z[R_A, ln] == fj
+                    Z[R_S2A, ln] = Z[R_S2Q + j, ln] if on else Z[R_S2A, ln]
+                    Z[R_CENTER, ln] = Z[R_ACT + j, ln] if on else Z[R_CENTER, ln]
+            if sigma_rule == S_FIXED:
+                for ln in range(L):
+                    Z[R_SIGMA, ln] = max(Z[R_SIGMA_FIX, ln], SIGMA_FLOOR)
+            elif sigma_rule == S_SIGMA2Q:
+                for ln in range(L):
+                    sg = vsigmoid_width(sigma_max, -Z[R_GAIN, ln] * Z[R_S2A, ln])
+                    Z[R_SIGMA, ln] = max(sg, SIGMA_FLOOR)
+            elif sigma_rule == S_SIGMA2Q_META1:
+                for ln in range(L):
+                    g = Z[R_GAIN, ln]
+                    sg = vsigmoid_width(sigma_max, -g * Z[R_S2A, ln]) + vsigmoid_width(
+                        sigma_max, g * Z[R_M1, ln])
+                    Z[R_SIGMA, ln] = max(sg, SIGMA_FLOOR)
+            else:
+                m_row = R_M1 if sigma_rule == S_META1 else R_M2
+                l_row = R_RLONG if sigma_rule == S_META1 else R_RHAT
+                for ln in range(L):
                     if sigma_trend:
-                        x = gain[ln] * mu[ln] * (r_short[ln] - (r_long[ln] if sigma_rule == S_META1
-                                                             else r_hat[ln]))
+                        x = Z[R_GAIN, ln] * Z[R_MU, ln] * (Z[R_RSHORT, ln] - Z[l_row, ln])
                     else:
-                        x = gain[ln] * (m1[ln] if sigma_rule == S_META1 else m2[ln])
-                    sg = SIGMA_FLOOR if x > x_sat else vsigmoid_width(sigma_max, x)
-                sigma[ln] = max(sg, SIGMA_FLOOR)
+                        x = Z[R_GAIN, ln] * Z[m_row, ln]
+                    sw = vsigmoid_width(sigma_max, x)
+                    sg = SIGMA_FLOOR if x > x_sat else sw
+                    Z[R_SIGMA, ln] = max(sg, SIGMA_FLOOR)
             # The parameter (Eq. 4), drawn on the grid.
             for ln in range(L):
-                key[ln] += GOLDEN
-                u[ln] = to_unit(mix64(key[ln]))
-            draw_grid_lanes(center, sigma, u, pmin, step, n_grid, jt, buf, tmp)
+                k1 = key[ln] + GOLDEN
+                key[ln] = k1
+                u[ln] = to_unit(mix64(k1))
+            _draw_grid_block(Z, u, buf, L, pmin, step, n_grid)
             for ln in range(L):
-                theta[ln] = pmin + jt[ln] * step
+                Z[R_THETA, ln] = pmin + Z[R_J, ln] * step
             if record:
                 col = t + 1
                 for ln in range(min(L, R - i0)):
-                    trace[TR_E, i0 + ln, col] = e[ln]
-                    trace[TR_EHAT, i0 + ln, col] = e[ln]
-                    trace[TR_R, i0 + ln, col] = rr[ln] if t >= 0 else 0.0
-                    trace[TR_A, i0 + ln, col] = a[ln] + 1
-                    trace[TR_THETA, i0 + ln, col] = theta[ln]
-                    trace[TR_BETA, i0 + ln, col] = beta[ln]
-                    trace[TR_SIGMA, i0 + ln, col] = sigma[ln]
+                    trace[TR_E, i0 + ln, col] = Z[R_E, ln]
+                    trace[TR_EHAT, i0 + ln, col] = Z[R_E, ln]
+                    trace[TR_R, i0 + ln, col] = Z[R_R, ln] if t >= 0 else 0.0
+                    trace[TR_A, i0 + ln, col] = Z[R_A, ln] + 1
+                    trace[TR_THETA, i0 + ln, col] = Z[R_THETA, ln]
+                    trace[TR_BETA, i0 + ln, col] = Z[R_BETA, ln]
+                    trace[TR_SIGMA, i0 + ln, col] = Z[R_SIGMA, ln]
         for ln in range(min(L, R - i0)):
-            out_e[i0 + ln] = (sum_e[ln] + e0) / (T + 1)
-            out_r[i0 + ln] = sum_r[ln] / (T + 1)
+            out_e[i0 + ln] = (Z[R_SUME, ln] + e0) / (T + 1)
+            out_r[i0 + ln] = Z[R_SUMR, ln] / (T + 1)
 
 
-__all__ = ["LANES", "N_TRACE", "simulate_lockstep", "supports", "vexp"]
+__all__ = ["LANES", "MAX_A", "MAX_F", "N_TRACE", "ROW", "simulate_lockstep", "supports", "vexp"]
