@@ -149,7 +149,8 @@ def vexp(x: float) -> float:
     kf = (x * _LOG2E + _SHIFTER) - _SHIFTER
     r = (x - kf * _LN2_HI) - kf * _LN2_LO
     p = 1.0 / 6227020800.0
-    p = _fma(p, r, 1.0 / 479001600.0)
+    # (mypy reads an intrinsic's typing signature, which takes the typing context first.)
+    p = _fma(p, r, 1.0 / 479001600.0)  # type: ignore[call-arg]
     p = _fma(p, r, 1.0 / 39916800.0)
     p = _fma(p, r, 1.0 / 3628800.0)
     p = _fma(p, r, 1.0 / 362880.0)
@@ -165,8 +166,7 @@ def vexp(x: float) -> float:
     k = np.int64(kf)
     k1 = k >> 1
     k2 = k - k1
-    # (mypy reads the intrinsic's typing signature, which takes the typing context first.)
-    s1: float = _int_bits_as_float((k1 + 1023) << 52)  # type: ignore[call-arg]
+    s1: float = _int_bits_as_float((k1 + 1023) << 52)
     s2: float = _int_bits_as_float((k2 + 1023) << 52)
     return p * s1 * s2
 
@@ -340,6 +340,11 @@ def simulate_lockstep(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s
     need_m2 = opts[O_NEED_M2] != 0
     sigma_trend = opts[O_SIGMA_TREND] != 0
     bonus_values = values_rule == V_Q_SIGMA2
+    beta_m1 = beta_rule == B_META1
+    beta_m2 = beta_rule == B_META2
+    tcds = A == 6 and F == 2
+    f0 = s_val[0]
+    f1 = s_val[1] if F > 1 else 0.0
     record = trace.shape[2] == T + 1
     n_blocks = (R + L - 1) // L
     for b in numba.prange(n_blocks):
@@ -403,92 +408,292 @@ def simulate_lockstep(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s
                         Z[R_RHAT, ln] += (Z[R_R, ln] - Z[R_RHAT, ln]) / Z[R_TAU2, ln]
                         Z[R_M2, ln] += Z[R_MU, ln] * (Z[R_RSHORT, ln] - Z[R_RHAT, ln])
                 # -- phase 3: learn (s' = s: the decision's outputs serve) --
-                for ln in range(L):
-                    Z[R_QMAX, ln] = -np.inf
-                for j in range(A):
-                    fj = float(j)
+                if tcds:  # one loop over the lanes, the actions written out
                     for ln in range(L):
-                        qj = Z[R_Q + j, ln]
-                        on = Z[R_A, ln] == fj
-                        Z[R_QMAX, ln] = max(Z[R_QMAX, ln], qj)
-                        Z[R_QSA, ln] = qj if on else Z[R_QSA, ln]
-                        Z[R_ACTA, ln] = Z[R_ACT + j, ln] if on else Z[R_ACTA, ln]
-                for ln in range(L):
-                    r = Z[R_R, ln]
-                    v = Z[R_V, ln]
-                    gamma = Z[R_GAMMA, ln]
-                    Z[R_DQ, ln] = r + gamma * Z[R_QMAX, ln] - Z[R_QSA, ln]
-                    delta = r + gamma * v - v
-                    Z[R_DELTA, ln] = delta
-                    err = Z[R_THETA, ln] - Z[R_ACTA, ln]
-                    alpha_a = Z[R_ALPHA_A, ln]
-                    if cacla:
+                        a = Z[R_A, ln]
+                        qmax = -np.inf
+                        q_sa = 0.0
+                        act_a = 0.0
+                        qj = Z[R_Q + 0, ln]
+                        qmax = max(qmax, qj)
+                        q_sa = qj if a == 0.0 else q_sa
+                        act_a = Z[R_ACT + 0, ln] if a == 0.0 else act_a
+                        qj = Z[R_Q + 1, ln]
+                        qmax = max(qmax, qj)
+                        q_sa = qj if a == 1.0 else q_sa
+                        act_a = Z[R_ACT + 1, ln] if a == 1.0 else act_a
+                        qj = Z[R_Q + 2, ln]
+                        qmax = max(qmax, qj)
+                        q_sa = qj if a == 2.0 else q_sa
+                        act_a = Z[R_ACT + 2, ln] if a == 2.0 else act_a
+                        qj = Z[R_Q + 3, ln]
+                        qmax = max(qmax, qj)
+                        q_sa = qj if a == 3.0 else q_sa
+                        act_a = Z[R_ACT + 3, ln] if a == 3.0 else act_a
+                        qj = Z[R_Q + 4, ln]
+                        qmax = max(qmax, qj)
+                        q_sa = qj if a == 4.0 else q_sa
+                        act_a = Z[R_ACT + 4, ln] if a == 4.0 else act_a
+                        qj = Z[R_Q + 5, ln]
+                        qmax = max(qmax, qj)
+                        q_sa = qj if a == 5.0 else q_sa
+                        act_a = Z[R_ACT + 5, ln] if a == 5.0 else act_a
+                        r = Z[R_R, ln]
+                        v = Z[R_V, ln]
+                        gamma = Z[R_GAMMA, ln]
+                        dq = r + gamma * qmax - q_sa
+                        delta = r + gamma * v - v
+                        err = Z[R_THETA, ln] - act_a
+                        alpha_a = Z[R_ALPHA_A, ln]
                         s_pos = alpha_a * err
-                        Z[R_STEPA, ln] = s_pos if delta > 0.0 else 0.0
-                    else:
-                        Z[R_STEPA, ln] = alpha_a * delta * err
-                if need_s2q:
-                    for j in range(A):
-                        fj = float(j)
-                        for ln in range(L):
-                            aq = Z[R_ALPHA_Q, ln]
-                            dq = Z[R_DQ, ln]
-                            old = Z[R_S2Q + j, ln]
-                            new = (1.0 - aq) * old + aq * dq * dq
-                            Z[R_S2Q + j, ln] = new if Z[R_A, ln] == fj else old
-                for k in range(F):
-                    f = s_val[k]
-                    for ln in range(L):
-                        Z[R_WV + k, ln] += Z[R_ALPHA_C, ln] * Z[R_DELTA, ln] * f
-                    for j in range(A):
-                        fj = float(j)
-                        for ln in range(L):
-                            on = Z[R_A, ln] == fj
-                            wq = Z[R_WQ + j * MAX_F + k, ln]
-                            wa = Z[R_WA + j * MAX_F + k, ln]
-                            wq_new = wq + Z[R_ALPHA_Q, ln] * Z[R_DQ, ln] * f
-                            wa_new = wa + Z[R_STEPA, ln] * f
-                            Z[R_WQ + j * MAX_F + k, ln] = wq_new if on else wq
-                            Z[R_WA + j * MAX_F + k, ln] = wa_new if on else wa
-            # -- phase 4: decide --
-            for j in range(A):
-                for ln in range(L):
-                    Z[R_Q + j, ln] = 0.0
-                    Z[R_ACT + j, ln] = 0.0
-                for k in range(F):
-                    f = s_val[k]
-                    for ln in range(L):
-                        Z[R_Q + j, ln] += f * Z[R_WQ + j * MAX_F + k, ln]
-                        Z[R_ACT + j, ln] += f * Z[R_WA + j * MAX_F + k, ln]
-            for ln in range(L):
-                Z[R_V, ln] = 0.0
-            for k in range(F):
-                f = s_val[k]
-                for ln in range(L):
-                    Z[R_V, ln] += f * Z[R_WV + k, ln]
-            if beta_rule == B_META1:
-                for ln in range(L):
-                    Z[R_BETA, ln] = max(0.0, Z[R_M1, ln] + 2.0)
-            elif beta_rule == B_META2:
-                for ln in range(L):
-                    Z[R_BETA, ln] = max(0.0, Z[R_M2, ln] + 2.0)
-            else:
-                for ln in range(L):
-                    Z[R_BETA, ln] = Z[R_BETA_FIX, ln]
-            for ln in range(L):
-                Z[R_TOTAL, ln] = 0.0
-            for j in range(A):
-                if bonus_values:
-                    for ln in range(L):
-                        v = Z[R_Q + j, ln] + Z[R_BONUS, ln] * Z[R_S2Q + j, ln]
-                        x = vexp(min(Z[R_BETA, ln] * v, LOGIT_CAP))  # Eq. 3: no shift
-                        Z[R_WGT + j, ln] = x
-                        Z[R_TOTAL, ln] += x
+                        s_cacla = s_pos if delta > 0.0 else 0.0
+                        s_all = alpha_a * delta * err
+                        step_a = s_cacla if cacla else s_all
+                        aq = Z[R_ALPHA_Q, ln]
+                        dwq = aq * dq
+                        dqs = aq * dq * dq
+                        dwv = Z[R_ALPHA_C, ln] * delta
+                        Z[R_DQ, ln] = dq
+                        Z[R_DELTA, ln] = delta
+                        on = a == 0.0
+                        old = Z[R_S2Q + 0, ln]
+                        new = (1.0 - aq) * old + dqs
+                        Z[R_S2Q + 0, ln] = new if (on and need_s2q) else old
+                        w = Z[R_WQ + 0, ln]
+                        wn = w + dwq * f0
+                        Z[R_WQ + 0, ln] = wn if on else w
+                        w = Z[R_WQ + 1, ln]
+                        wn = w + dwq * f1
+                        Z[R_WQ + 1, ln] = wn if on else w
+                        w = Z[R_WA + 0, ln]
+                        wn = w + step_a * f0
+                        Z[R_WA + 0, ln] = wn if on else w
+                        w = Z[R_WA + 1, ln]
+                        wn = w + step_a * f1
+                        Z[R_WA + 1, ln] = wn if on else w
+                        on = a == 1.0
+                        old = Z[R_S2Q + 1, ln]
+                        new = (1.0 - aq) * old + dqs
+                        Z[R_S2Q + 1, ln] = new if (on and need_s2q) else old
+                        w = Z[R_WQ + 4, ln]
+                        wn = w + dwq * f0
+                        Z[R_WQ + 4, ln] = wn if on else w
+                        w = Z[R_WQ + 5, ln]
+                        wn = w + dwq * f1
+                        Z[R_WQ + 5, ln] = wn if on else w
+                        w = Z[R_WA + 4, ln]
+                        wn = w + step_a * f0
+                        Z[R_WA + 4, ln] = wn if on else w
+                        w = Z[R_WA + 5, ln]
+                        wn = w + step_a * f1
+                        Z[R_WA + 5, ln] = wn if on else w
+                        on = a == 2.0
+                        old = Z[R_S2Q + 2, ln]
+                        new = (1.0 - aq) * old + dqs
+                        Z[R_S2Q + 2, ln] = new if (on and need_s2q) else old
+                        w = Z[R_WQ + 8, ln]
+                        wn = w + dwq * f0
+                        Z[R_WQ + 8, ln] = wn if on else w
+                        w = Z[R_WQ + 9, ln]
+                        wn = w + dwq * f1
+                        Z[R_WQ + 9, ln] = wn if on else w
+                        w = Z[R_WA + 8, ln]
+                        wn = w + step_a * f0
+                        Z[R_WA + 8, ln] = wn if on else w
+                        w = Z[R_WA + 9, ln]
+                        wn = w + step_a * f1
+                        Z[R_WA + 9, ln] = wn if on else w
+                        on = a == 3.0
+                        old = Z[R_S2Q + 3, ln]
+                        new = (1.0 - aq) * old + dqs
+                        Z[R_S2Q + 3, ln] = new if (on and need_s2q) else old
+                        w = Z[R_WQ + 12, ln]
+                        wn = w + dwq * f0
+                        Z[R_WQ + 12, ln] = wn if on else w
+                        w = Z[R_WQ + 13, ln]
+                        wn = w + dwq * f1
+                        Z[R_WQ + 13, ln] = wn if on else w
+                        w = Z[R_WA + 12, ln]
+                        wn = w + step_a * f0
+                        Z[R_WA + 12, ln] = wn if on else w
+                        w = Z[R_WA + 13, ln]
+                        wn = w + step_a * f1
+                        Z[R_WA + 13, ln] = wn if on else w
+                        on = a == 4.0
+                        old = Z[R_S2Q + 4, ln]
+                        new = (1.0 - aq) * old + dqs
+                        Z[R_S2Q + 4, ln] = new if (on and need_s2q) else old
+                        w = Z[R_WQ + 16, ln]
+                        wn = w + dwq * f0
+                        Z[R_WQ + 16, ln] = wn if on else w
+                        w = Z[R_WQ + 17, ln]
+                        wn = w + dwq * f1
+                        Z[R_WQ + 17, ln] = wn if on else w
+                        w = Z[R_WA + 16, ln]
+                        wn = w + step_a * f0
+                        Z[R_WA + 16, ln] = wn if on else w
+                        w = Z[R_WA + 17, ln]
+                        wn = w + step_a * f1
+                        Z[R_WA + 17, ln] = wn if on else w
+                        on = a == 5.0
+                        old = Z[R_S2Q + 5, ln]
+                        new = (1.0 - aq) * old + dqs
+                        Z[R_S2Q + 5, ln] = new if (on and need_s2q) else old
+                        w = Z[R_WQ + 20, ln]
+                        wn = w + dwq * f0
+                        Z[R_WQ + 20, ln] = wn if on else w
+                        w = Z[R_WQ + 21, ln]
+                        wn = w + dwq * f1
+                        Z[R_WQ + 21, ln] = wn if on else w
+                        w = Z[R_WA + 20, ln]
+                        wn = w + step_a * f0
+                        Z[R_WA + 20, ln] = wn if on else w
+                        w = Z[R_WA + 21, ln]
+                        wn = w + step_a * f1
+                        Z[R_WA + 21, ln] = wn if on else w
+                        Z[R_WV, ln] += dwv * f0
+                        Z[R_WV + 1, ln] += dwv * f1
                 else:
                     for ln in range(L):
-                        x = vexp(min(Z[R_BETA, ln] * Z[R_Q + j, ln], LOGIT_CAP))
-                        Z[R_WGT + j, ln] = x
-                        Z[R_TOTAL, ln] += x
+                        Z[R_QMAX, ln] = -np.inf
+                    for j in range(A):
+                        fj = float(j)
+                        for ln in range(L):
+                            qj = Z[R_Q + j, ln]
+                            on = Z[R_A, ln] == fj
+                            Z[R_QMAX, ln] = max(Z[R_QMAX, ln], qj)
+                            Z[R_QSA, ln] = qj if on else Z[R_QSA, ln]
+                            Z[R_ACTA, ln] = Z[R_ACT + j, ln] if on else Z[R_ACTA, ln]
+                    for ln in range(L):
+                        r = Z[R_R, ln]
+                        v = Z[R_V, ln]
+                        gamma = Z[R_GAMMA, ln]
+                        Z[R_DQ, ln] = r + gamma * Z[R_QMAX, ln] - Z[R_QSA, ln]
+                        delta = r + gamma * v - v
+                        Z[R_DELTA, ln] = delta
+                        err = Z[R_THETA, ln] - Z[R_ACTA, ln]
+                        alpha_a = Z[R_ALPHA_A, ln]
+                        if cacla:
+                            s_pos = alpha_a * err
+                            Z[R_STEPA, ln] = s_pos if delta > 0.0 else 0.0
+                        else:
+                            Z[R_STEPA, ln] = alpha_a * delta * err
+                    if need_s2q:
+                        for j in range(A):
+                            fj = float(j)
+                            for ln in range(L):
+                                aq = Z[R_ALPHA_Q, ln]
+                                dq = Z[R_DQ, ln]
+                                old = Z[R_S2Q + j, ln]
+                                new = (1.0 - aq) * old + aq * dq * dq
+                                Z[R_S2Q + j, ln] = new if Z[R_A, ln] == fj else old
+                    for k in range(F):
+                        f = s_val[k]
+                        for ln in range(L):
+                            Z[R_WV + k, ln] += Z[R_ALPHA_C, ln] * Z[R_DELTA, ln] * f
+                        for j in range(A):
+                            fj = float(j)
+                            for ln in range(L):
+                                on = Z[R_A, ln] == fj
+                                wq = Z[R_WQ + j * MAX_F + k, ln]
+                                wa = Z[R_WA + j * MAX_F + k, ln]
+                                wq_new = wq + Z[R_ALPHA_Q, ln] * Z[R_DQ, ln] * f
+                                wa_new = wa + Z[R_STEPA, ln] * f
+                                Z[R_WQ + j * MAX_F + k, ln] = wq_new if on else wq
+                                Z[R_WA + j * MAX_F + k, ln] = wa_new if on else wa
+            # -- phase 4: decide --
+            if tcds:  # 6 actions, 2 features: one loop over the lanes, the actions written out
+                for ln in range(L):
+                    b_m1 = max(0.0, Z[R_M1, ln] + 2.0)
+                    b_m2 = max(0.0, Z[R_M2, ln] + 2.0)
+                    b_2 = b_m2 if beta_m2 else Z[R_BETA_FIX, ln]
+                    beta = b_m1 if beta_m1 else b_2
+                    Z[R_BETA, ln] = beta
+                    Z[R_V, ln] = (0.0 + f0 * Z[R_WV, ln]) + f1 * Z[R_WV + 1, ln]
+                    bonus = Z[R_BONUS, ln]
+                    total = 0.0
+                    q0 = (0.0 + f0 * Z[R_WQ, ln]) + f1 * Z[R_WQ + 1, ln]
+                    Z[R_Q + 0, ln] = q0
+                    Z[R_ACT + 0, ln] = (0.0 + f0 * Z[R_WA, ln]) + f1 * Z[R_WA + 1, ln]
+                    vb0 = q0 + bonus * Z[R_S2Q + 0, ln]
+                    x0 = vexp(min(beta * (vb0 if bonus_values else q0), LOGIT_CAP))
+                    Z[R_WGT + 0, ln] = x0
+                    total += x0
+                    q1 = (0.0 + f0 * Z[R_WQ + 4, ln]) + f1 * Z[R_WQ + 4 + 1, ln]
+                    Z[R_Q + 1, ln] = q1
+                    Z[R_ACT + 1, ln] = (0.0 + f0 * Z[R_WA + 4, ln]) + f1 * Z[R_WA + 4 + 1, ln]
+                    vb1 = q1 + bonus * Z[R_S2Q + 1, ln]
+                    x1 = vexp(min(beta * (vb1 if bonus_values else q1), LOGIT_CAP))
+                    Z[R_WGT + 1, ln] = x1
+                    total += x1
+                    q2 = (0.0 + f0 * Z[R_WQ + 8, ln]) + f1 * Z[R_WQ + 8 + 1, ln]
+                    Z[R_Q + 2, ln] = q2
+                    Z[R_ACT + 2, ln] = (0.0 + f0 * Z[R_WA + 8, ln]) + f1 * Z[R_WA + 8 + 1, ln]
+                    vb2 = q2 + bonus * Z[R_S2Q + 2, ln]
+                    x2 = vexp(min(beta * (vb2 if bonus_values else q2), LOGIT_CAP))
+                    Z[R_WGT + 2, ln] = x2
+                    total += x2
+                    q3 = (0.0 + f0 * Z[R_WQ + 12, ln]) + f1 * Z[R_WQ + 12 + 1, ln]
+                    Z[R_Q + 3, ln] = q3
+                    Z[R_ACT + 3, ln] = (0.0 + f0 * Z[R_WA + 12, ln]) + f1 * Z[R_WA + 12 + 1, ln]
+                    vb3 = q3 + bonus * Z[R_S2Q + 3, ln]
+                    x3 = vexp(min(beta * (vb3 if bonus_values else q3), LOGIT_CAP))
+                    Z[R_WGT + 3, ln] = x3
+                    total += x3
+                    q4 = (0.0 + f0 * Z[R_WQ + 16, ln]) + f1 * Z[R_WQ + 16 + 1, ln]
+                    Z[R_Q + 4, ln] = q4
+                    Z[R_ACT + 4, ln] = (0.0 + f0 * Z[R_WA + 16, ln]) + f1 * Z[R_WA + 16 + 1, ln]
+                    vb4 = q4 + bonus * Z[R_S2Q + 4, ln]
+                    x4 = vexp(min(beta * (vb4 if bonus_values else q4), LOGIT_CAP))
+                    Z[R_WGT + 4, ln] = x4
+                    total += x4
+                    q5 = (0.0 + f0 * Z[R_WQ + 20, ln]) + f1 * Z[R_WQ + 20 + 1, ln]
+                    Z[R_Q + 5, ln] = q5
+                    Z[R_ACT + 5, ln] = (0.0 + f0 * Z[R_WA + 20, ln]) + f1 * Z[R_WA + 20 + 1, ln]
+                    vb5 = q5 + bonus * Z[R_S2Q + 5, ln]
+                    x5 = vexp(min(beta * (vb5 if bonus_values else q5), LOGIT_CAP))
+                    Z[R_WGT + 5, ln] = x5
+                    total += x5
+                    Z[R_TOTAL, ln] = total
+            else:
+                for j in range(A):
+                    for ln in range(L):
+                        Z[R_Q + j, ln] = 0.0
+                        Z[R_ACT + j, ln] = 0.0
+                    for k in range(F):
+                        f = s_val[k]
+                        for ln in range(L):
+                            Z[R_Q + j, ln] += f * Z[R_WQ + j * MAX_F + k, ln]
+                            Z[R_ACT + j, ln] += f * Z[R_WA + j * MAX_F + k, ln]
+                for ln in range(L):
+                    Z[R_V, ln] = 0.0
+                for k in range(F):
+                    f = s_val[k]
+                    for ln in range(L):
+                        Z[R_V, ln] += f * Z[R_WV + k, ln]
+                if beta_rule == B_META1:
+                    for ln in range(L):
+                        Z[R_BETA, ln] = max(0.0, Z[R_M1, ln] + 2.0)
+                elif beta_rule == B_META2:
+                    for ln in range(L):
+                        Z[R_BETA, ln] = max(0.0, Z[R_M2, ln] + 2.0)
+                else:
+                    for ln in range(L):
+                        Z[R_BETA, ln] = Z[R_BETA_FIX, ln]
+                for ln in range(L):
+                    Z[R_TOTAL, ln] = 0.0
+                for j in range(A):
+                    if bonus_values:
+                        for ln in range(L):
+                            v = Z[R_Q + j, ln] + Z[R_BONUS, ln] * Z[R_S2Q + j, ln]
+                            x = vexp(min(Z[R_BETA, ln] * v, LOGIT_CAP))  # Eq. 3: no shift
+                            Z[R_WGT + j, ln] = x
+                            Z[R_TOTAL, ln] += x
+                    else:
+                        for ln in range(L):
+                            x = vexp(min(Z[R_BETA, ln] * Z[R_Q + j, ln], LOGIT_CAP))
+                            Z[R_WGT + j, ln] = x
+                            Z[R_TOTAL, ln] += x
             n_bad = 0
             for ln in range(L):
                 tot = Z[R_TOTAL, ln]
