@@ -6,7 +6,11 @@ beta = max(0, m1 + 2), a softmax draw of the action (Eq. 3), sigma = G(g m1) flo
 and a grid draw of the parameter (Eq. 4, 8; docs/model.md#parameter-sampling). One run is
 scalar code, vmapped over runs, the steps a ``lax.scan``, the whole jit-compiled by XLA.
 
-What makes it fast (each measured; the figures are in the README's "Speed"):
+What makes it fast, each measured on the project's 2-core machine (agent-steps/s, R = 10^4,
+float32 / float64; `python benchmarks/bench_kernel.py --compare` prints the final figures):
+the first version (a weight matrix per run, `W @ f`, `.at[].add`, threefry bits per step by
+`fold_in`, 41 exponentials a grid draw) ran at 2.5e6 / 1.9e6; this one at 4.6-6.4e7 /
+3.0-3.5e7 (several alternated runs).
 
 * The task has one state (s' = s), so each linear learner's output moves by
   ``alpha * delta * (f . f)`` along the learned action: the reference carries the outputs
@@ -14,16 +18,32 @@ What makes it fast (each measured; the figures are in the README's "Speed"):
   output, as the kernel reuses a decision's outputs in the next step's updates.
 * Random numbers are the project's own streams (``engagerl.rng``: SplitMix64, the k-th
   number of a run ``mix(key + k G)``) computed in 64-bit integer ops inside the scan: two
-  hashes a step and no per-step key splitting. In float64 a run therefore draws the very
-  uniforms the kernel's run of the same seed and index draws; in float32 the top 23 bits.
-* Per-action state is a tuple of per-run scalars, so updates of the learned action are
-  selects (no scatter) and the whole step is elementwise over runs.
-* The softmax is shifted by its maximum after the kernel's cap at 700 (the same
-  probabilities; float32 cannot hold exp(700)).
+  hashes a step and no key splitting. In float64 a run therefore draws the very uniforms
+  the kernel's run of the same seed and index draws (and follows it: tests/test_bench_jax.py);
+  in float32 their top 23 bits.
+* Per-action state is a tuple of per-run scalars, so the learned action's updates are
+  selects (no scatter) and the step is elementwise over runs.
+  (These three together, on one XLA device: 2.9e7 / 1.2e7.)
+* The runs are split over one XLA CPU device per core (``devices``; XLA_FLAGS
+  ``--xla_force_host_platform_device_count`` must be set before jax is imported): one device
+  kept about 1.5 cores busy, two run 1.35-1.55x faster (4.5e7 / 1.6e7).
+* float64 only: exponentials in plain arithmetic (``arith_exp``; 1.4x) and the grid draw by
+  the kernel's neighbour ratios, three exponentials instead of 41 (1.2x): 3.0e7. In float32
+  both were slower than XLA's own exponential on all 41 points (2.8-3.1e7 against 4.6e7).
+* Each device runs its runs in chunks of ``block`` = 5000 (at R = 10^5, 1.2x in float32).
 
-``devices > 1`` splits the runs over that many XLA CPU devices (each a thread; set
-``--xla_force_host_platform_device_count`` in XLA_FLAGS before jax is imported): one XLA
-CPU computation runs on one core. Requires the optional extra `bench` (jax).
+Tried and not kept: ``lax.scan(unroll=2 or 4)`` (0.4-0.5x), optimisation barriers against
+XLA's recomputation of shared terms in several fusions (no change), four devices on two
+cores (no change), XLA_FLAGS ``--xla_cpu_enable_fast_math``,
+``--xla_cpu_enable_concurrency_optimized_scheduler``,
+``--xla_cpu_copy_insertion_use_region_analysis``,
+``--xla_cpu_enable_platform_dependent_math`` (each within the noise, +-5 %),
+``--xla_cpu_use_thunk_runtime=false`` (no longer supported: 0.9x), two 23-bit uniforms
+from one hash in float32 (no change).
+
+The softmax is shifted by its maximum after the kernel's cap at 700 (the same
+probabilities; float32 cannot hold exp(700)). Requires the optional extra `bench` (jax) and
+``jax_enable_x64`` (the streams' 64-bit integers; float32 is chosen per array).
 """
 
 from __future__ import annotations
