@@ -147,3 +147,52 @@ def test_mode_record_and_legacy_wrapper_agree():
     np.testing.assert_array_equal(outs[0][2], outs[1][2])
     assert kernel.online_mode(False) == kernel.Mode(False, True, False, False)
     assert kernel.REPLAY.draw is False and kernel.BATCHED.same_state is True
+
+
+def test_auto_backend_picks_lockstep_where_it_applies():
+    p = preset_params("meta", "tcds-best")
+    auto = simulate("meta", p, runs=20, seed=2, task=SHORT, trace=True, backend="auto")
+    lock = simulate("meta", p, runs=20, seed=2, task=SHORT, trace=True, backend="lockstep")
+    np.testing.assert_array_equal(auto.trace["sigma"], lock.trace["sigma"])
+    # Outside its shapes (9 actions, 5 non-zero features) or models: the scalar path.
+    wide = TaskConfig(blocks=2, block_length=50, n_actions=9, schedule=((9, 10.0), (2, -30.0)),
+                      cube_yaws=tuple(np.linspace(-60.0, 60.0, 9)))
+    for task, agent in ((wide, AgentOptions()),
+                        (SHORT, AgentOptions(features=(1.0, 0.5, 1.0, 2.0, 1.0)))):
+        opts = option_vector(get_model("meta"), task, agent)
+        assert lockstep.supports(opts)  # the model is covered, the shape is not:
+        assert not lockstep.supports(opts, task.n_actions, len(sparse_features(agent.features)[0]))
+        a = simulate("meta", {}, runs=5, seed=1, task=task, agent=agent, trace=True,
+                     backend="auto")
+        b = simulate("meta", {}, runs=5, seed=1, task=task, agent=agent, trace=True)
+        np.testing.assert_array_equal(a.trace["sigma"], b.trace["sigma"])
+        with pytest.raises(UsageError, match="lockstep backend covers"):
+            simulate("meta", {}, runs=5, task=task, agent=agent, backend="lockstep")
+    k = simulate("kalman-ql", {}, runs=3, seed=1, task=SHORT, trace=True, backend="auto")
+    s = simulate("kalman-ql", {}, runs=3, seed=1, task=SHORT, trace=True)
+    np.testing.assert_array_equal(k.trace["sigma"], s.trace["sigma"])
+
+
+def test_sweep_chunks_run_on_the_lockstep_path(monkeypatch):
+    # A chunk whose settings differ run by run (every lane its own parameters): its numbers
+    # are the lockstep path's for those runs, and simulate was asked for backend="auto".
+    import engagerl.engine as engine
+    from engagerl.sweep.executors import run_unit
+    from engagerl.sweep.plan import WorkUnit
+
+    asked = []
+    real = engine.simulate
+
+    def spy(*args, **kwargs):
+        asked.append(kwargs.get("backend"))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(engine, "simulate", spy)
+    values = np.column_stack([np.linspace(2.0, 40.0, 9), np.linspace(0.01, 0.9, 9)])
+    unit = WorkUnit("meta", {}, ("tau1", "mu"), values, 3, 12, 2, 5, SHORT, AgentOptions(), "x")
+    res = run_unit(unit)
+    assert asked == ["auto"]
+    ref = real("meta", unit.run_params(), runs=18, seed=5, task=SHORT, run_ids=unit.run_ids(),
+               backend="lockstep")
+    np.testing.assert_array_equal(res.engagement, ref.mean_engagement)
+    np.testing.assert_array_equal(res.reward, ref.mean_reward)

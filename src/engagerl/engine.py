@@ -37,12 +37,14 @@ REPLAY_COLUMNS: tuple[str, ...] = (
 SIGMA2Q_INIT = 1.0
 # Agent-steps per kernel call of `simulate` (about 0.5 s on one core).
 SLICE_STEPS = 5_000_000
-BACKENDS = ("scalar", "lockstep")
+BACKENDS = ("scalar", "lockstep", "auto")
 """Batched paths of :func:`simulate`: ``scalar`` (the default) one run at a time
 (:func:`engagerl.kernel.run_agent`, every model); ``lockstep`` blocks of runs together
 (:mod:`engagerl.lockstep`, vectorised across runs; the softmax models without KTD-Q on
-the grid). Opt-in: measured on the 2-core machine it is faster for some models and
-parameters and slower for others (README, "Kernel backends")."""
+the grid, up to 6 actions and 2 non-zero features); ``auto`` the lockstep path where it
+applies, else the scalar one (what sweeps use). The scalar path stays the default: the
+lockstep path's exponential differs from libm's in the last bits (README, "Kernel
+backends")."""
 
 
 @dataclass(frozen=True)
@@ -173,7 +175,9 @@ def simulate(
     opts = option_vector(m, task, agent)
     if backend not in BACKENDS:
         raise UsageError(f"backend={backend!r}; valid: {', '.join(BACKENDS)}")
-    fits = lockstep.supports(opts)
+    fits = lockstep.supports(opts, task.n_actions, len(s_idx))
+    if backend == "auto":
+        backend = "lockstep" if fits else "scalar"
     if backend == "lockstep" and not fits:
         raise UsageError(f"the lockstep backend covers the softmax models without KTD-Q on "
                          f"the grid with the engagement reward; use backend='scalar' for "

@@ -100,12 +100,15 @@ LANES = 16
 """Runs per block (per thread at a time): four AVX2 (or two AVX-512) vectors of float64."""
 
 
-def supports(opts: np.ndarray) -> bool:
-    """Whether the lockstep path computes this model and task (else the scalar path does)."""
+def supports(opts: np.ndarray, n_actions: int = 6, n_features: int = 2) -> bool:
+    """Whether the lockstep path computes this model and task (else the scalar path does):
+    ``n_actions`` up to :data:`MAX_A`, ``n_features`` (the state's non-zero features) up to
+    :data:`MAX_F`."""
     return bool(opts[O_SELECT] == SEL_SOFTMAX and not opts[O_KALMAN] and not opts[O_HEADPOSE]
                 and not opts[O_CONTINUOUS] and not opts[O_NEED_ARMS]
                 and opts[O_VALUES] in (V_Q, V_Q_SIGMA2)
-                and opts[O_SIGMA] in (S_FIXED, S_SIGMA2Q, S_SIGMA2Q_META1, S_META1, S_META2))
+                and opts[O_SIGMA] in (S_FIXED, S_SIGMA2Q, S_SIGMA2Q_META1, S_META1, S_META2)
+                and n_actions <= MAX_A and n_features <= MAX_F)
 
 
 # ---------------------------------------------------------------------------------------

@@ -68,9 +68,10 @@ def run_unit(unit: WorkUnit, threads: int = 1) -> UnitResult:
     def call() -> Any:
         limit = int(numba.config.NUMBA_NUM_THREADS)  # type: ignore[attr-defined]
         numba.set_num_threads(max(1, min(threads, limit)))
+        # backend="auto": the vectorised lockstep path where it covers the model and task.
         return simulate(unit.model, unit.run_params(), runs=unit.n_settings * unit.runs,
                         seed=unit.seed, task=unit.task, run_ids=unit.run_ids(),
-                        agent=unit.agent)
+                        agent=unit.agent, backend="auto")
 
     if _SERIALISE:
         with _ENGINE_LOCK:
