@@ -13,8 +13,21 @@ Each lane draws from its run's own stream and computes exactly the same operatio
 its neighbours, so a run's result does not depend on the block it falls in, the batch, the
 chunk or the number of threads (the last block is padded with copies of its last run).
 
+What makes the lane loops vector code (read from the compiler's vectorisation remarks and
+the assembly): all of a block's numbers live in one array of rows of 16 floats, so the
+compiler proves two rows apart without run-time checks (see ``ROW``); a lane loop holds no
+branch (each case is computed and the lane's one selected); and for the TCDS shape (6
+actions, 2 non-zero features) learning, the softmax and the action's selection are each one
+lane loop with the actions written out, since a loop per action leaves loops too short to
+pay for themselves (each costs its set-up and reloads; about 75 of them a step before).
+What stays scalar: a lane whose grid weights spread past the nearest point (sigma off its
+floor) builds its weights lane by lane, as the scalar draw does, after its two exponentials
+were taken for all lanes; that is most of what is left of a step for ``fixed`` and for
+random settings.
+
 Covered: the softmax models without KTD-Q (fixed, sigma2q, hybrid, meta, meta-2) on the
-grid, with the task's engagement reward; everything else runs on the scalar path.
+grid, with the task's engagement reward, up to MAX_A actions and MAX_F non-zero features;
+everything else runs on the scalar path.
 """
 
 from __future__ import annotations
@@ -97,7 +110,8 @@ from engagerl.task import (
 )
 
 LANES = 16
-"""Runs per block (per thread at a time): four AVX2 (or two AVX-512) vectors of float64."""
+"""Runs per block (per thread at a time): four 256-bit vectors of float64 (measured: 16
+lanes 1.5x the speed of 8 for meta, whose loops then pay their set-up over fewer runs)."""
 
 
 def supports(opts: np.ndarray, n_actions: int = 6, n_features: int = 2) -> bool:
