@@ -110,8 +110,9 @@ from engagerl.task import (
 )
 
 LANES = 16
-"""Runs per block (per thread at a time): four 256-bit vectors of float64 (measured: 16
-lanes 1.5x the speed of 8 for meta, whose loops then pay their set-up over fewer runs)."""
+"""Runs per block (per thread at a time): four 256-bit vectors of float64 (measured on the
+2-core machine, 2 threads, R = 10 000: meta 3.26e7 agent-steps/s with 16 lanes, 3.16e7
+with 8; fixed 1.97e7 and 1.87e7)."""
 
 
 def supports(opts: np.ndarray, n_actions: int = 6, n_features: int = 2) -> bool:
