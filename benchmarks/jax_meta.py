@@ -154,6 +154,31 @@ def make_meta(params: dict[str, float], task: Any, features: Any, dtype: str, *,
     def exp(x: Any) -> Any:
         return arith_exp(x) if fast_exp else jnp.exp(x)
 
+    def count_below(ws: list, u: Any) -> Any:
+        """How many of the cumulative sums of ``ws`` stay below u times their total: the index
+        a draw u picks (summed left to right, as the kernel does)."""
+        total = ws[0]
+        for w in ws[1:]:
+            total = total + w
+        target = u * total
+        cum = c(0.0)
+        count = jnp.int32(0)
+        for w in ws:
+            cum = cum + w
+            count = count + (cum < target).astype(jnp.int32)
+        return count
+
+    def outward(ratio: Any, q2: Any) -> list:
+        """The G - 1 grid weights on one side of the centre point, from the first neighbour's
+        ratio; each next ratio is the last times q2 (kernel.draw_grid)."""
+        out = []
+        w = c(1.0)
+        for _o in range(1, G):
+            w = w * ratio
+            ratio = ratio * q2
+            out.append(w)
+        return out
+
     def grid_index(center: Any, sigma: Any, u: Any) -> Any:
         """The first grid point whose cumulative weight reaches u (kernel.draw_grid)."""
         j0 = jnp.clip(jnp.floor((center - c(pmin)) / c(step) + c(0.5)), 0, G - 1)
@@ -165,47 +190,19 @@ def make_meta(params: dict[str, float], task: Any, features: Any, dtype: str, *,
             for k in range(G):
                 d = c(pmin + k * step) - center
                 ws.append(exp(peak - d * d * inv2s2))
-            total = ws[0]
-            for w in ws[1:]:
-                total = total + w
-            target = u * total
-            cum = c(0.0)
-            count = jnp.int32(0)
-            for w in ws:
-                cum = cum + w
-                count = count + (cum < target).astype(jnp.int32)
-            j = jnp.minimum(count, G - 1)
+            j = jnp.minimum(count_below(ws, u), G - 1)
         else:
             right = exp(-(c(2.0) * d0 * c(step) + c(step * step)) * inv2s2)
             left = exp((c(2.0) * d0 * c(step) - c(step * step)) * inv2s2)
             q2 = exp(-c(2.0 * step * step) * inv2s2)
             jj = j0.astype(jnp.int32)
             # Offsets -(G-1)..(G-1) from j0, in grid order; those off the grid weigh 0.
-            wr = [c(1.0)]
-            w, ratio = c(1.0), right
-            for _o in range(1, G):
-                w = w * ratio
-                ratio = ratio * q2
-                wr.append(w)
-            wl = []
-            w, ratio = c(1.0), left
-            for _o in range(1, G):
-                w = w * ratio
-                ratio = ratio * q2
-                wl.append(w)
+            wr = [c(1.0), *outward(right, q2)]
+            wl = outward(left, q2)
             zero = c(0.0)
             seq = [jnp.where(jj >= o, wl[o - 1], zero) for o in range(G - 1, 0, -1)]
             seq += [wr[0]] + [jnp.where(jj + o <= G - 1, wr[o], zero) for o in range(1, G)]
-            total = seq[0]
-            for w in seq[1:]:
-                total = total + w
-            target = u * total
-            cum = zero
-            count = jnp.int32(0)
-            for w in seq:
-                cum = cum + w
-                count = count + (cum < target).astype(jnp.int32)
-            j = jnp.minimum(jj + count - (G - 1), G - 1)
+            j = jnp.minimum(jj + count_below(seq, u) - (G - 1), G - 1)
         # Every weight underflowed (the centre far off the grid, sigma small): the last point.
         return jnp.where(peak > c(745.14), G - 1, j).astype(jnp.int32)  # exp(-745.14) = 0
 
@@ -220,16 +217,7 @@ def make_meta(params: dict[str, float], task: Any, features: Any, dtype: str, *,
         u1 = to_unit(mix64(kz))
         kz = kz + u64(GOLDEN)
         u2 = to_unit(mix64(kz))
-        total = w[0]
-        for wj in w[1:]:
-            total = total + wj
-        target = u1 * total
-        cum = c(0.0)
-        count = jnp.int32(0)
-        for wj in w:
-            cum = cum + wj
-            count = count + (cum < target).astype(jnp.int32)
-        a = jnp.minimum(count, A - 1)
+        a = jnp.minimum(count_below(w, u1), A - 1)
         center = act[0]
         for k in range(1, A):
             center = jnp.where(a == k, act[k], center)
