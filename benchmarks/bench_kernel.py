@@ -91,7 +91,13 @@ def compare_table(models: list[str], sizes: list[int], repeats: int, jax_ok: boo
     runs (tests/test_bench_jax.py); the float32 runs share only the uniforms' top bits.
     """
     from engagerl import lockstep
-    from engagerl.engine import TCDS_FEATURES, AgentOptions, option_vector, simulate
+    from engagerl.engine import (
+        TCDS_FEATURES,
+        AgentOptions,
+        option_vector,
+        simulate,
+        sparse_features,
+    )
     from engagerl.models import best_preset, get_model, preset_params
     from engagerl.task import TaskConfig
 
@@ -115,7 +121,8 @@ def compare_table(models: list[str], sizes: list[int], repeats: int, jax_ok: boo
     for m in models:
         p = preset_params(m, best_preset(m))
         paths = ["scalar"]
-        if lockstep.supports(option_vector(get_model(m), task, AgentOptions())):
+        if lockstep.supports(option_vector(get_model(m), task, AgentOptions()), task.n_actions,
+                             len(sparse_features(TCDS_FEATURES)[0])):
             paths.append("lockstep")
         for be in paths:
             simulate(m, p, runs=20, task=task, backend=be)

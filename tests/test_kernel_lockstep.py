@@ -102,11 +102,11 @@ def test_result_independent_of_block_size_and_threads():
 
 def test_lockstep_covers_only_what_it_computes():
     for name in COVERED:
-        assert lockstep.supports(option_vector(get_model(name), SHORT, AgentOptions()))
+        assert lockstep.supports(option_vector(get_model(name), SHORT, AgentOptions()), 6, 2)
     for name in ("kalman-ql", "kalman-uncertainty", "eps-greedy", "d-ucb", "sw-ucb", "d-ts"):
-        assert not lockstep.supports(option_vector(get_model(name), SHORT, AgentOptions()))
+        assert not lockstep.supports(option_vector(get_model(name), SHORT, AgentOptions()), 6, 2)
     for task in (TaskConfig(sampling="continuous"), TaskConfig(reward_source="headpose")):
-        assert not lockstep.supports(option_vector(get_model("meta"), task, AgentOptions()))
+        assert not lockstep.supports(option_vector(get_model("meta"), task, AgentOptions()), 6, 2)
     # The default is the scalar path, exactly.
     a = simulate("meta", {}, runs=5, seed=1, task=SHORT, trace=True)
     b = simulate("meta", {}, runs=5, seed=1, task=SHORT, trace=True, backend="scalar")
@@ -160,7 +160,7 @@ def test_auto_backend_picks_lockstep_where_it_applies():
     for task, agent in ((wide, AgentOptions()),
                         (SHORT, AgentOptions(features=(1.0, 0.5, 1.0, 2.0, 1.0)))):
         opts = option_vector(get_model("meta"), task, agent)
-        assert lockstep.supports(opts)  # the model is covered, the shape is not:
+        assert lockstep.supports(opts, 6, 2)  # the model is covered, the shape is not:
         assert not lockstep.supports(opts, task.n_actions, len(sparse_features(agent.features)[0]))
         a = simulate("meta", {}, runs=5, seed=1, task=task, agent=agent, trace=True,
                      backend="auto")

@@ -41,10 +41,10 @@ BACKENDS = ("scalar", "lockstep", "auto")
 """Batched paths of :func:`simulate`: ``scalar`` (the default) one run at a time
 (:func:`engagerl.kernel.run_agent`, every model); ``lockstep`` blocks of runs together
 (:mod:`engagerl.lockstep`, vectorised across runs; the softmax models without KTD-Q on
-the grid, up to 6 actions and 2 non-zero features); ``auto`` the lockstep path where it
-applies, else the scalar one (what sweeps use). The scalar path stays the default: the
-lockstep path's exponential differs from libm's in the last bits (README, "Kernel
-backends")."""
+the grid, up to ``lockstep.MAX_A`` actions and ``lockstep.MAX_F`` non-zero features);
+``auto`` the lockstep path where it applies, else the scalar one (what sweeps use). The
+scalar path stays the default: the lockstep path's exponential differs from libm's in the
+last bits (README, "Kernel backends")."""
 
 
 @dataclass(frozen=True)
@@ -180,8 +180,9 @@ def simulate(
         backend = "lockstep" if fits else "scalar"
     if backend == "lockstep" and not fits:
         raise UsageError(f"the lockstep backend covers the softmax models without KTD-Q on "
-                         f"the grid with the engagement reward; use backend='scalar' for "
-                         f"{m.name} on this task")
+                         f"the grid with the engagement reward, up to {lockstep.MAX_A} actions "
+                         f"and {lockstep.MAX_F} non-zero features; use backend='scalar' (or "
+                         f"'auto') for {m.name} on this task")
     batch = lockstep.simulate_lockstep if backend == "lockstep" else None
     out_e = np.empty(runs)
     out_r = np.empty(runs)

@@ -115,7 +115,7 @@ LANES = 16
 with 8; fixed 1.97e7 and 1.87e7)."""
 
 
-def supports(opts: np.ndarray, n_actions: int = 6, n_features: int = 2) -> bool:
+def supports(opts: np.ndarray, n_actions: int, n_features: int) -> bool:
     """Whether the lockstep path computes this model and task (else the scalar path does):
     ``n_actions`` up to :data:`MAX_A`, ``n_features`` (the state's non-zero features) up to
     :data:`MAX_F`."""
