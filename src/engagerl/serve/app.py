@@ -277,15 +277,18 @@ def error_status(exc: BaseException) -> tuple[int, str] | None:
     return None
 
 
-def check_length(length: str | int | None, max_body: int) -> None:
-    """413 for a body (its Content-Length, or the bytes read so far) over ``max_body``."""
-    if isinstance(length, int):
-        if length > max_body:
-            raise BadRequest(413, f"request body is over the limit of {max_body} bytes "
-                                  "(--max-body)")
-    elif length is not None and length.isdigit() and int(length) > max_body:
-        raise BadRequest(413, f"request body of {length} bytes is over the limit of "
+def check_declared_length(header: str | None, max_body: int) -> None:
+    """413 for a Content-Length over ``max_body`` (before any of the body is read)."""
+    if header is not None and header.isdigit() and int(header) > max_body:
+        raise BadRequest(413, f"request body of {header} bytes is over the limit of "
                               f"{max_body} (--max-body)")
+
+
+def check_read_length(total: int, max_body: int) -> None:
+    """413 once the bytes read so far exceed ``max_body`` (a body sent without a length)."""
+    if total > max_body:
+        raise BadRequest(413, f"request body is over the limit of {max_body} bytes "
+                              "(--max-body)")
 
 
 def check_json_type(body: bytes, content_type: str) -> None:
@@ -362,7 +365,7 @@ class LearnRoute:
         ctype = ""
         for k, v in scope["headers"]:
             if k == b"content-length":
-                check_length(v.decode("latin-1"), self.max_body)
+                check_declared_length(v.decode("latin-1"), self.max_body)
             elif k == b"content-type":
                 ctype = v.decode("latin-1")
         chunks: list[bytes] = []
@@ -373,7 +376,7 @@ class LearnRoute:
                 return None
             chunk = msg.get("body", b"")
             total += len(chunk)
-            check_length(total, self.max_body)
+            check_read_length(total, self.max_body)
             chunks.append(chunk)
             if not msg.get("more_body", False):
                 break
@@ -403,11 +406,11 @@ def create_app(store: SessionStore, *, token: str | None = None, max_body: int =
         {"type": "session", "event": what, "id": s.id, "session": s.summary()})
 
     async def read_body(request: Request) -> bytes:
-        check_length(request.headers.get("content-length"), max_body)
+        check_declared_length(request.headers.get("content-length"), max_body)
         chunks, total = [], 0
         async for chunk in request.stream():
             total += len(chunk)
-            check_length(total, max_body)
+            check_read_length(total, max_body)
             chunks.append(chunk)
         body = b"".join(chunks)
         check_json_type(body, request.headers.get("content-type", ""))
