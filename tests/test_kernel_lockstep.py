@@ -9,7 +9,13 @@ import numpy as np
 import pytest
 
 from engagerl import kernel, lockstep
-from engagerl.engine import AgentOptions, option_vector, simulate, sparse_features
+from engagerl.engine import (
+    AgentOptions,
+    block_lanes,
+    option_vector,
+    simulate,
+    sparse_features,
+)
 from engagerl.errors import UsageError
 from engagerl.models import get_model, param_matrix, preset_params
 from engagerl.task import TaskConfig
@@ -103,21 +109,33 @@ def test_result_independent_of_block_size_and_threads():
 def test_lockstep_covers_only_what_it_computes():
     for name in COVERED:
         assert lockstep.supports(option_vector(get_model(name), SHORT, AgentOptions()), 6, 2)
-    for name in ("kalman-ql", "kalman-uncertainty", "eps-greedy", "d-ucb", "sw-ucb", "d-ts"):
+    for name in ("eps-greedy", "d-ucb", "sw-ucb", "d-ts"):
         assert not lockstep.supports(option_vector(get_model(name), SHORT, AgentOptions()), 6, 2)
     for task in (TaskConfig(sampling="continuous"), TaskConfig(reward_source="headpose")):
         assert not lockstep.supports(option_vector(get_model("meta"), task, AgentOptions()), 6, 2)
-    # The default is the scalar path, exactly.
+    # The default is "auto": the lockstep path where it applies, exactly.
     a = simulate("meta", {}, runs=5, seed=1, task=SHORT, trace=True)
-    b = simulate("meta", {}, runs=5, seed=1, task=SHORT, trace=True, backend="scalar")
+    b = simulate("meta", {}, runs=5, seed=1, task=SHORT, trace=True, backend="lockstep")
     np.testing.assert_array_equal(a.trace["sigma"], b.trace["sigma"])
+
+
+def test_lanes_for_small_batches():
+    assert block_lanes(1, 2) == 1
+    assert block_lanes(20, 2) == 10
+    assert block_lanes(33, 2) == lockstep.LANES
+    assert block_lanes(5, 0) == 5
+    # A lone run (lanes 1) gives its number in a batch of 16-lane blocks.
+    p = preset_params("meta", "tcds-best")
+    one = simulate("meta", p, runs=1, seed=3, task=SHORT, run_ids=np.array([40]))
+    many = simulate("meta", p, runs=64, seed=3, task=SHORT)
+    assert one.mean_engagement[0] == many.mean_engagement[40]
 
 
 def test_backend_errors():
     with pytest.raises(UsageError, match="backend"):
         simulate("meta", {}, runs=2, task=SHORT, backend="gpu")
-    with pytest.raises(UsageError, match="lockstep backend covers"):
-        simulate("kalman-ql", {}, runs=2, task=SHORT, backend="lockstep")
+    with pytest.raises(UsageError, match="lockstep backend does not cover"):
+        simulate("eps-greedy", {}, runs=2, task=SHORT, backend="lockstep")
 
 
 def test_mode_record_and_legacy_wrapper_agree():
@@ -164,12 +182,13 @@ def test_auto_backend_picks_lockstep_where_it_applies():
         assert not lockstep.supports(opts, task.n_actions, len(sparse_features(agent.features)[0]))
         a = simulate("meta", {}, runs=5, seed=1, task=task, agent=agent, trace=True,
                      backend="auto")
-        b = simulate("meta", {}, runs=5, seed=1, task=task, agent=agent, trace=True)
+        b = simulate("meta", {}, runs=5, seed=1, task=task, agent=agent, trace=True,
+                     backend="scalar")
         np.testing.assert_array_equal(a.trace["sigma"], b.trace["sigma"])
-        with pytest.raises(UsageError, match="lockstep backend covers"):
+        with pytest.raises(UsageError, match="lockstep backend does not cover"):
             simulate("meta", {}, runs=5, task=task, agent=agent, backend="lockstep")
-    k = simulate("kalman-ql", {}, runs=3, seed=1, task=SHORT, trace=True, backend="auto")
-    s = simulate("kalman-ql", {}, runs=3, seed=1, task=SHORT, trace=True)
+    k = simulate("eps-greedy", {}, runs=3, seed=1, task=SHORT, trace=True, backend="auto")
+    s = simulate("eps-greedy", {}, runs=3, seed=1, task=SHORT, trace=True, backend="scalar")
     np.testing.assert_array_equal(k.trace["sigma"], s.trace["sigma"])
 
 

@@ -6,6 +6,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 from engagerl import kernel, lockstep
@@ -37,14 +38,21 @@ REPLAY_COLUMNS: tuple[str, ...] = (
 SIGMA2Q_INIT = 1.0
 # Agent-steps per kernel call of `simulate` (about 0.5 s on one core).
 SLICE_STEPS = 5_000_000
-BACKENDS = ("scalar", "lockstep", "auto")
-"""Batched paths of :func:`simulate`: ``scalar`` (the default) one run at a time
+BACKENDS = ("auto", "scalar", "lockstep")
+"""Batched paths of :func:`simulate`: ``scalar`` one run at a time
 (:func:`engagerl.kernel.run_agent`, every model); ``lockstep`` blocks of runs together
-(:mod:`engagerl.lockstep`, vectorised across runs; the softmax models without KTD-Q on
-the grid, up to ``lockstep.MAX_A`` actions and ``lockstep.MAX_F`` non-zero features);
-``auto`` the lockstep path where it applies, else the scalar one (what sweeps use). The
-scalar path stays the default: the lockstep path's exponential differs from libm's in the
-last bits (README, "Kernel backends")."""
+(:mod:`engagerl.lockstep`, vectorised across runs; the models and tasks
+:func:`engagerl.lockstep.supports` accepts); ``auto`` (the default, and what sweeps use) the
+lockstep path where it applies, else the scalar one. The two agree to the last bits of the
+exponentials (the lockstep path's is within 2 ulp of libm's: README, "Kernel backends");
+``scalar`` is the path the exactness tests against the authors' logs replay through."""
+
+
+def block_lanes(runs: int, threads: int) -> int:
+    """Lanes per lockstep block for a batch of ``runs`` on ``threads`` threads:
+    ``lockstep.LANES``, or fewer when the batch is too small to give every thread a full
+    block (a lone run is not computed 16 times). A run's result does not depend on it."""
+    return max(1, min(lockstep.LANES, -(-runs // max(1, threads))))
 
 
 @dataclass(frozen=True)
@@ -134,7 +142,7 @@ def simulate(
     trace: bool = False,
     agent: AgentOptions | None = None,
     progress: Callable[[int], None] | None = None,
-    backend: str = "scalar",
+    backend: str = "auto",
 ) -> SimResult:
     """Run `runs` independent runs of `model` on `task`.
 
@@ -179,10 +187,8 @@ def simulate(
     if backend == "auto":
         backend = "lockstep" if fits else "scalar"
     if backend == "lockstep" and not fits:
-        raise UsageError(f"the lockstep backend covers the softmax models without KTD-Q on "
-                         f"the grid with the engagement reward, up to {lockstep.MAX_A} actions "
-                         f"and {lockstep.MAX_F} non-zero features; use backend='scalar' (or "
-                         f"'auto') for {m.name} on this task")
+        raise UsageError(f"the lockstep backend does not cover {m.name} on this task (see "
+                         f"engagerl.lockstep.supports); use backend='auto' or 'scalar'")
     batch = lockstep.simulate_lockstep if backend == "lockstep" else None
     out_e = np.empty(runs)
     out_r = np.empty(runs)
@@ -199,7 +205,7 @@ def simulate(
         if batch is not None:
             batch(pm[lo:hi], ids[lo:hi], np.uint64(seed), opts, tv, a_star, mu_star, s_idx,
                   s_val, task.n_actions, float(agent.sigma2q_init), out_e[lo:hi],
-                  out_r[lo:hi], tr_slice, lockstep.LANES)
+                  out_r[lo:hi], tr_slice, block_lanes(hi - lo, numba.get_num_threads()))
         else:
             kernel.simulate_batch(pm[lo:hi], ids[lo:hi], np.uint64(seed), opts, tv, a_star,
                                   mu_star, s_idx, s_val, len(agent.features), task.n_actions,

@@ -11,8 +11,10 @@ action j, row A + j the actor weights of action j, row 2A the critic weights.
 Why the loop is one function over flat arrays: in Numba every array handed to a function
 (even an inlined one) costs atomic reference-count updates, and arrays shared by all
 threads turn those into cache-line traffic between cores. So the loop takes its arrays
-once per run, keeps scalars in locals, and calls only scalar helpers (the equations, as
-small pure functions in :mod:`engagerl.task`, :mod:`engagerl.rng` and below).
+once per run, keeps scalars in locals, and calls scalar helpers: the step's phases (act on
+the task, meta-learn, learn, decide) as small pure functions of the step's numbers, inlined
+(:func:`meta_learn`, :func:`td_errors`, :func:`actor_step`, :func:`s2q_update`,
+:func:`softmax_beta`, :func:`exploration_width`, and the task's in :mod:`engagerl.task`).
 
 One :class:`Mode` record tells :func:`run_agent` whether it runs a batch, a replay or the
 online agent. :mod:`engagerl.lockstep` computes a block of runs at once, vectorised across
@@ -218,6 +220,89 @@ def softmax_value(rule: int, q: float, v: float, p_aa: float, s2q: float, bonus:
 def beta_from_meta(m: float) -> float:
     """beta = max(0, m + 2): rectified affine map of the meta-parameter (Eq. 8)."""
     return max(0.0, m + 2.0)
+
+
+# ---------------------------------------------------------------------------------------
+# The step's phases, as pure functions of the step's numbers (docs/model.md#one-step):
+# act on the task (engagerl.task.engagement_step and reward), meta-learn, learn, decide.
+# The loop below calls them in that order; each is inlined, and takes and returns scalars
+# only (no arrays: see the module docstring).
+@numba.njit(cache=True, inline="always")
+def meta_learn(r, r_short, r_long, r_hat, m1, m2, tau1, tau2, mu, need_m1, need_m2):
+    """Meta-learn (Eq. 7): the short-term reward average r_short (time constant tau1), the
+    long-term averages r_long (of r_short) and r_hat (of r), both over tau2, and the
+    meta-parameters m1 += mu (r_short - r_long), m2 += mu (r_short - r_hat). Only what the
+    model reads is updated (``need_m1``, ``need_m2``)."""
+    if need_m1 or need_m2:
+        r_short += (r - r_short) / tau1
+    if need_m1:
+        r_long += (r_short - r_long) / tau2
+        m1 += mu * (r_short - r_long)
+    if need_m2:
+        r_hat += (r - r_hat) / tau2
+        m2 += mu * (r_short - r_hat)
+    return r_short, r_long, r_hat, m1, m2
+
+
+@numba.njit(cache=True, inline="always")
+def td_errors(r, gamma, qmax, q_sa, v_s, v_n):
+    """Learn: Q-learning's error r + gamma max_b Q(s', b) - Q(s, a) (Eq. 1) and the critic's
+    r + gamma V(s') - V(s) (Eq. 5)."""
+    return r + gamma * qmax - q_sa, r + gamma * v_n - v_s
+
+
+@numba.njit(cache=True, inline="always")
+def actor_step(alpha_a, delta, theta, act_a, cacla):
+    """Learn: the actor's step toward the executed parameter, alpha_a delta (theta - act(a))
+    (Eq. 6); with CACLA alpha_a (theta - act(a)) when delta > 0, else none."""
+    err = theta - act_a
+    if cacla:
+        return alpha_a * err if delta > 0.0 else 0.0
+    return alpha_a * delta * err
+
+
+@numba.njit(cache=True, inline="always")
+def s2q_update(s2q_a, alpha_q, dq):
+    """Learn: the executed action's running variance of Q's error, sigma^2_Q(a)."""
+    return (1.0 - alpha_q) * s2q_a + alpha_q * dq * dq
+
+
+@numba.njit(cache=True, inline="always")
+def softmax_beta(rule, m1, m2, beta_fixed):
+    """Decide: the softmax's inverse temperature, fixed or from a meta-parameter (Eq. 8)."""
+    if rule == B_META1:
+        return beta_from_meta(m1)
+    if rule == B_META2:
+        return beta_from_meta(m2)
+    return beta_fixed
+
+
+@numba.njit(cache=True, inline="always")
+def exploration_width(rule, sigma_fixed, gain, p_aa, s2q_a, arm_n, arm_s, arm_q, m1, m2,
+                      r_short, r_long, r_hat, mu, trend, sigma_max, x_sat):
+    """Decide: the chosen action's exploration width sigma (docs/model.md#the-seven-models),
+    floored at SIGMA_FLOOR; 0 for epsilon-greedy (no Gaussian). ``p_aa`` is its KTD-Q
+    variance, ``s2q_a`` its sigma^2_Q, ``arm_*`` its reward statistics N, S, Q; with
+    ``trend`` the meta rules read mu (r_short - r_long) instead of the accumulated m."""
+    if rule == S_EPSILON:
+        return 0.0  # a uniform draw when exploring, the actor's mean otherwise
+    if rule == S_FIXED:
+        sigma = sigma_fixed
+    elif rule == S_KALMAN:
+        sigma = sigmoid_width(sigma_max, -gain * p_aa)
+    elif rule == S_SIGMA2Q:
+        sigma = sigmoid_width(sigma_max, -gain * s2q_a)
+    elif rule == S_SIGMA2Q_META1:
+        sigma = sigmoid_width(sigma_max, -gain * s2q_a) + sigmoid_width(sigma_max, gain * m1)
+    elif rule == S_ARM_VAR:  # G(-g var_a), the chosen arm's reward variance
+        sigma = sigmoid_width(sigma_max, -gain * arm_variance(arm_n, arm_s, arm_q))
+    else:
+        if trend:  # G(mu tau2 Delta r_long): the trend, not the accumulated level
+            x = gain * mu * (r_short - (r_long if rule == S_META1 else r_hat))
+        else:
+            x = gain * (m1 if rule == S_META1 else m2)
+        sigma = SIGMA_FLOOR if x > x_sat else sigmoid_width(sigma_max, x)
+    return max(sigma, SIGMA_FLOOR)
 
 
 # ---------------------------------------------------------------------------------------
@@ -492,12 +577,16 @@ def _loop(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star, W, vec, sc, 
     ``rp`` (T+1 x N_REPLAY), the full replay trace, when it has T+1 rows.
     State lives in W, vec, sc (and the person's stream in hrng), so calls can be chained.
 
-    The loop's sections are the step's phases, in order: 1 observe (the task answers),
-    2 meta-learn (Eq. 7), 3-6 learn (KTD-Q, Q-learning, critic, actor), 7 decide. They are
-    written out in one body rather than as inlined helpers: every array handed to a helper,
-    inlined or not, costs reference-count updates at each step; the same step split into
-    ten inlined phase functions (bit for bit the same results) ran 1.5x slower for meta
-    and kalman-ql and 3x for eps-greedy (see the module docstring).
+    The loop's sections are the step's phases, in order: 1 act on the task (the task
+    answers: engagement_step, reward), 2 meta-learn (:func:`meta_learn`, Eq. 7), 3-6 learn
+    (:func:`ktd_update`; :func:`td_errors`, :func:`s2q_update`, :func:`actor_step` and the
+    weight updates), 7 decide (the outputs, :func:`softmax_beta` and the softmax,
+    :func:`exploration_width`, the draws). The phase functions take and return scalars and
+    are inlined, so the compiled step is the one body it was; what stays written out in the
+    loop are the loops over arrays (outputs, weights, softmax terms): handing the state's
+    arrays to phase functions cost reference-count updates at each step, and such a split
+    (ten phase functions taking the arrays, bit for bit the same results) ran 1.5x slower
+    for meta and kalman-ql and 3x for eps-greedy.
     """
     A = W.shape[0] // 2
     n_grid = int(math.floor((tv[T_PMAX] - tv[T_PMIN]) / tv[T_STEP] + 0.5)) + 1
@@ -597,15 +686,9 @@ def _loop(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star, W, vec, sc, 
                 r = rec_r[t + 1]
             sum_e += e
             sum_r += r
-            # -- 2. reward running averages and meta-parameters (Eq. 7) --------------------
-            if need_m1 or need_m2:
-                r_short += (r - r_short) / tau1
-            if need_m1:
-                r_long += (r_short - r_long) / tau2
-                m1 += mu * (r_short - r_long)
-            if need_m2:
-                r_hat += (r - r_hat) / tau2
-                m2 += mu * (r_short - r_hat)
+            # -- 2. meta-learn (Eq. 7) --------------------------------------------------------
+            r_short, r_long, r_hat, m1, m2 = meta_learn(r, r_short, r_long, r_hat, m1, m2, tau1,
+                                                        tau2, mu, need_m1, need_m2)
             # -- 2b. the bandit baselines' arm statistics N_j, S_j, Q_j (docs/baselines.md) ----
             if need_arms:
                 if select_rule == SEL_SWUCB:  # the last `win` (a, r): drop the oldest
@@ -654,15 +737,11 @@ def _loop(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star, W, vec, sc, 
                     act_a += s_val[k] * W[A + a, s_idx[k]]
                 for k in range(n_idx.shape[0]):
                     v_n += n_val[k] * W[2 * A, n_idx[k]]
-            dq = r + gamma * qmax - q_sa
+            dq, delta = td_errors(r, gamma, qmax, q_sa, v_s, v_n)
             if need_s2q:
-                vec[o_s2q + a] = (1.0 - alpha_q) * vec[o_s2q + a] + alpha_q * dq * dq
+                vec[o_s2q + a] = s2q_update(vec[o_s2q + a], alpha_q, dq)
             # -- 5. critic (Eq. 5) and 6. actor (Eq. 6), both from the critic's delta --------
-            delta = r + gamma * v_n - v_s
-            err = theta - act_a
-            step_a = alpha_a * delta * err
-            if cacla:
-                step_a = alpha_a * err if delta > 0.0 else 0.0
+            step_a = actor_step(alpha_a, delta, theta, act_a, cacla)
             for k in range(s_idx.shape[0]):
                 f = s_idx[k]
                 W[a, f] += alpha_q * dq * s_val[k]
@@ -687,12 +766,7 @@ def _loop(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star, W, vec, sc, 
             for k in range(A * A):
                 vec[o_P + k] *= grow
         if select_rule == SEL_SOFTMAX:
-            if beta_rule == B_META1:
-                beta = beta_from_meta(m1)
-            elif beta_rule == B_META2:
-                beta = beta_from_meta(m2)
-            else:
-                beta = beta_fixed
+            beta = softmax_beta(beta_rule, m1, m2, beta_fixed)
             total = 0.0
             for j in range(A):
                 v = softmax_value(values_rule, vec[o_q + j], vec[o_kv + j], vec[o_P + j * A + j],
@@ -739,28 +813,10 @@ def _loop(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star, W, vec, sc, 
             if select_rule == SEL_EPSILON:
                 eps_scale *= p[P_EPS_DECAY]
         # Its exploration width (docs/model.md#the-seven-models), floored at 0.1.
-        if sigma_rule == S_FIXED:
-            sigma = sigma_fixed
-        elif sigma_rule == S_KALMAN:
-            sigma = sigmoid_width(sigma_max, -gain * vec[o_P + a * A + a])
-        elif sigma_rule == S_SIGMA2Q:
-            sigma = sigmoid_width(sigma_max, -gain * vec[o_s2q + a])
-        elif sigma_rule == S_SIGMA2Q_META1:
-            sigma = sigmoid_width(sigma_max, -gain * vec[o_s2q + a]) + sigmoid_width(
-                sigma_max, gain * m1)
-        elif sigma_rule == S_ARM_VAR:  # G(-g var_a), the chosen arm's reward variance
-            sigma = sigmoid_width(sigma_max, -gain * arm_variance(
-                vec[o_arm + a], vec[o_arm + A + a], vec[o_arm + 2 * A + a]))
-        elif sigma_rule == S_EPSILON:
-            sigma = 0.0  # no Gaussian: a uniform draw when exploring, the actor's mean otherwise
-        else:
-            if sigma_trend:  # G(mu tau2 Delta r_long): the trend, not the accumulated level
-                x = gain * mu * (r_short - (r_long if sigma_rule == S_META1 else r_hat))
-            else:
-                x = gain * (m1 if sigma_rule == S_META1 else m2)
-            sigma = SIGMA_FLOOR if x > x_sat else sigmoid_width(sigma_max, x)
-        if sigma_rule != S_EPSILON:
-            sigma = max(sigma, SIGMA_FLOOR)
+        sigma = exploration_width(sigma_rule, sigma_fixed, gain, vec[o_P + a * A + a],
+                                  vec[o_s2q + a], vec[o_arm + a], vec[o_arm + A + a],
+                                  vec[o_arm + 2 * A + a], m1, m2, r_short, r_long, r_hat, mu,
+                                  sigma_trend, sigma_max, x_sat)
         # The parameter (Eq. 4): drawn on the grid or Gaussian clipped to the range, or recorded.
         center = vec[o_act + a]
         if draw and sigma_rule == S_EPSILON:
