@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
-from engagerl import kernel, lockstep
+from engagerl import kernel, lockstep, lockstep_ktd
 from engagerl.errors import UsageError
 from engagerl.limits import check_memory
 from engagerl.models import (
@@ -189,7 +189,10 @@ def simulate(
     if backend == "lockstep" and not fits:
         raise UsageError(f"the lockstep backend does not cover {m.name} on this task (see "
                          f"engagerl.lockstep.supports); use backend='auto' or 'scalar'")
-    batch = lockstep.simulate_lockstep if backend == "lockstep" else None
+    batch = None
+    if backend == "lockstep":
+        batch = (lockstep_ktd.simulate_lockstep_ktd if opts[kernel.O_KALMAN]
+                 else lockstep.simulate_lockstep)
     out_e = np.empty(runs)
     out_r = np.empty(runs)
     tr = np.empty((kernel.N_TRACE, runs, T + 1) if trace else (kernel.N_TRACE, 0, 0))

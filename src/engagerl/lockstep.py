@@ -27,7 +27,8 @@ random settings.
 
 Covered: the softmax models without KTD-Q (fixed, sigma2q, hybrid, meta, meta-2) on the
 grid, with the task's engagement reward, up to MAX_A actions and MAX_F non-zero features;
-everything else runs on the scalar path.
+the Kalman models (kalman-ql, kalman-uncertainty) on the same tasks by
+:mod:`engagerl.lockstep_ktd`, on the same rows; everything else runs on the scalar path.
 """
 
 from __future__ import annotations
@@ -84,12 +85,16 @@ from engagerl.kernel import (
     saturation_point,
 )
 from engagerl.models import (
+    B_FIXED,
     S_FIXED,
+    S_KALMAN,
     S_META1,
     S_META2,
     S_SIGMA2Q,
     S_SIGMA2Q_META1,
     SEL_SOFTMAX,
+    V_KALMAN_BONUS,
+    V_KALMAN_UNCERTAINTY,
     V_Q,
     V_Q_SIGMA2,
 )
@@ -119,11 +124,15 @@ def supports(opts: np.ndarray, n_actions: int, n_features: int) -> bool:
     """Whether the lockstep path computes this model and task (else the scalar path does):
     ``n_actions`` up to :data:`MAX_A`, ``n_features`` (the state's non-zero features) up to
     :data:`MAX_F`."""
-    return bool(opts[O_SELECT] == SEL_SOFTMAX and not opts[O_KALMAN] and not opts[O_HEADPOSE]
-                and not opts[O_CONTINUOUS] and not opts[O_NEED_ARMS]
-                and opts[O_VALUES] in (V_Q, V_Q_SIGMA2)
-                and opts[O_SIGMA] in (S_FIXED, S_SIGMA2Q, S_SIGMA2Q_META1, S_META1, S_META2)
-                and n_actions <= MAX_A and n_features <= MAX_F)
+    if not (opts[O_SELECT] == SEL_SOFTMAX and not opts[O_HEADPOSE] and not opts[O_CONTINUOUS]
+            and not opts[O_NEED_ARMS] and n_actions <= MAX_A and n_features <= MAX_F):
+        return False
+    if opts[O_KALMAN]:  # kalman-ql, kalman-uncertainty: engagerl.lockstep_ktd
+        return bool(opts[O_VALUES] in (V_KALMAN_BONUS, V_KALMAN_UNCERTAINTY)
+                    and opts[O_SIGMA] == S_KALMAN and opts[O_BETA] == B_FIXED
+                    and not (opts[O_NEED_S2Q] or opts[O_NEED_M1] or opts[O_NEED_M2]))
+    return bool(opts[O_VALUES] in (V_Q, V_Q_SIGMA2)
+                and opts[O_SIGMA] in (S_FIXED, S_SIGMA2Q, S_SIGMA2Q_META1, S_META1, S_META2))
 
 
 # ---------------------------------------------------------------------------------------

@@ -1,0 +1,518 @@
+"""The Kalman models (kalman-ql, kalman-uncertainty) in lockstep: KTD-Q vectorised across runs.
+
+The scalar loop (:func:`engagerl.kernel.run_agent`) runs KTD-Q's sigma-point update
+(:func:`engagerl.kernel.ktd_update`, docs/model.md#ktd-q) one run at a time: a 6 x 6
+Cholesky factor whose square roots and divisions form one long dependency chain, then 13
+sigma points and their maxima, every step. Here, as in :mod:`engagerl.lockstep`, a thread
+advances a block of runs together, every number of a run one element of a row of the
+block's state ``Z`` (the layout of :mod:`engagerl.lockstep`, with the Kalman rows after
+its own), and each operation of the update is one loop over the lanes without branches,
+which the compiler turns into vector instructions: the square roots and divisions of 16
+factorisations at once, each lane's chain independent of its neighbours'.
+
+Each lane computes exactly the scalar path's operations in the scalar path's order (the
+factor's entries, the maxima scanned row by row with the same strict comparison, the sums
+term by term), so the action values and the covariance are the scalar path's bit for bit
+as long as the decisions are; the one difference is the exponential (:func:`lockstep.vexp`,
+within 2 ulp of libm's) in the softmax and in the width sigma. Where the factorisation
+fails in a lane ((n + kappa) P not positive definite), that lane's mean and covariance are
+left as they are, as the scalar path's ``ok = False`` branch does; the lane's other
+numbers of that step are computed and dropped.
+
+What is not computed: Q-learning (its weights and TD error), which neither Kalman model
+reads in a batched run (the softmax is over the KTD values, sigma from their variance),
+and the reward averages, which they do not read either. The covariance P stays exactly
+symmetric on the scalar path (its update K_i K_c P_yy is the same product either way
+round), so its lower triangle is kept here (rows of packed (i, j), j <= i), and the
+learning step's covariance update and the decision's inflation P <- (1 + eta) P are one
+loop per entry.
+
+Covered: kalman-ql and kalman-uncertainty on the grid with the task's engagement reward,
+up to ``lockstep.MAX_A`` actions and ``lockstep.MAX_F`` non-zero features
+(:func:`lockstep.supports`); every run draws from its own streams, so its result does not
+depend on the lanes, the batch, the chunk or the threads.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from engagerl.kernel import (
+    LOGIT_CAP,
+    O_CACLA,
+    O_VALUES,
+    P_ALPHA_A,
+    P_ALPHA_C,
+    P_BETA,
+    P_BONUS,
+    P_ETA,
+    P_GAIN,
+    P_GAMMA,
+    P_KAPPA,
+    P_VAR_OBS,
+    SIGMA_FLOOR,
+    SIGMA_MAX_FRACTION,
+    TR_A,
+    TR_BETA,
+    TR_E,
+    TR_EHAT,
+    TR_R,
+    TR_SIGMA,
+    TR_THETA,
+)
+from engagerl.lockstep import (
+    MAX_A,
+    MAX_F,
+    N_ROWS,
+    R_A,
+    R_ACT,
+    R_ACTA,
+    R_ALPHA_A,
+    R_ALPHA_C,
+    R_BETA,
+    R_BETA_FIX,
+    R_BONUS,
+    R_C,
+    R_CENTER,
+    R_DELTA,
+    R_E,
+    R_GAIN,
+    R_GAMMA,
+    R_J,
+    R_R,
+    R_SIGMA,
+    R_STEPA,
+    R_SUME,
+    R_SUMR,
+    R_THETA,
+    R_TOTAL,
+    R_U,
+    R_V,
+    R_WA,
+    R_WGT,
+    R_WV,
+    ROW,
+    _draw_grid_block,
+    vexp,
+    vsigmoid_width,
+)
+from engagerl.models import V_KALMAN_BONUS
+from engagerl.rng import GOLDEN, mix64, stream_key, to_unit
+from engagerl.task import (
+    T_E0,
+    T_EMAX,
+    T_EMIN,
+    T_ETA1,
+    T_ETA2,
+    T_LAM,
+    T_PMAX,
+    T_PMIN,
+    T_STEP,
+    T_WIDTH,
+    reengagement,
+    reward,
+)
+
+N_TRI = MAX_A * (MAX_A + 1) // 2
+"""Entries of a packed lower triangle of MAX_A x MAX_A (entry (i, j), j <= i, at
+i (i + 1) / 2 + j)."""
+
+# The Kalman rows of Z, after lockstep's own.
+(K_ETA, K_VAR_OBS, K_SCALE, K_W0, K_WJ, K_GROW, K_OK, K_T, K_MP, K_MM, K_XA, K_LA, K_YHAT,
+ K_PYY, K_INNOV, K_PAA) = range(N_ROWS, N_ROWS + 16)
+K_V = N_ROWS + 16  # the action values v_j
+K_P = K_V + MAX_A  # the covariance P, lower triangle
+K_L = K_P + N_TRI  # the Cholesky factor of (n + kappa) P, lower triangle
+K_Y = K_L + N_TRI  # the sigma points' outputs y_0..y_2n, then y_j - yhat
+K_K = K_Y + 2 * MAX_A + 1  # the gain K
+K_PMP = K_K + MAX_A  # per column c: max over rows i < c of v_i + 0.0 (plus points)
+K_PMM = K_PMP + MAX_A  # and of v_i (minus points)
+N_KROWS = K_PMM + MAX_A
+
+
+@numba.njit(cache=True, inline="always")
+def _tri(i: int, j: int) -> int:
+    return i * (i + 1) // 2 + j
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _ktd_block(Z, L, A):
+    """kernel.ktd_update for every lane (action Z[R_A], reward Z[R_R]), lane loops only.
+
+    The factor, the sigma-point outputs, yhat, P_yy and the gain as the scalar update computes
+    them, term by term in its order; the new v is written here for the lanes whose factor
+    exists, the new P (with the decision's inflation) by the caller, :func:`_grow_block`.
+    """
+    n = A
+    for ln in range(L):
+        Z[K_OK, ln] = 1.0
+    # Lower Cholesky factor of (n + kappa) P, column by column (kernel.ktd_update's order).
+    for j in range(n):
+        jj = K_L + _tri(j, j)
+        for i in range(j, n):
+            pr = K_P + _tri(i, j)
+            for ln in range(L):
+                Z[K_T, ln] = Z[K_SCALE, ln] * Z[pr, ln]
+            for k in range(j):
+                ik = K_L + _tri(i, k)
+                jk = K_L + _tri(j, k)
+                if i == j:
+                    for ln in range(L):
+                        lv = Z[jk, ln]
+                        Z[K_T, ln] -= lv * lv
+                else:
+                    for ln in range(L):
+                        Z[K_T, ln] -= Z[ik, ln] * Z[jk, ln]
+            if i == j:
+                for ln in range(L):
+                    s = Z[K_T, ln]
+                    good = s > 0.0
+                    Z[K_OK, ln] = Z[K_OK, ln] if good else 0.0
+                    Z[jj, ln] = math.sqrt(s)  # NaN where s < 0: that lane's update is dropped
+            else:
+                ij = K_L + _tri(i, j)
+                for ln in range(L):
+                    Z[ij, ln] = Z[K_T, ln] / Z[jj, ln]
+    # Sigma points X_0 = v, X_{c+1} = v + L[:, c], X_{c+1+n} = v - L[:, c]; y = X[a] - gamma
+    # max(X). Column c is 0 above row c: there X = v + 0.0 (plus) or v (minus), whose running
+    # maxima over the rows i < c come first, in the scalar scan's order.
+    for ln in range(L):
+        Z[K_MP, ln] = -np.inf
+        Z[K_MM, ln] = -np.inf
+        Z[K_XA, ln] = 0.0
+    for c in range(n):
+        fc = float(c)
+        vr = K_V + c
+        for ln in range(L):
+            Z[K_PMP + c, ln] = Z[K_MP, ln]
+            Z[K_PMM + c, ln] = Z[K_MM, ln]
+            v = Z[vr, ln]
+            xp = v + 0.0
+            mp = Z[K_MP, ln]
+            mm = Z[K_MM, ln]
+            Z[K_MP, ln] = xp if xp > mp else mp
+            Z[K_MM, ln] = v if v > mm else mm
+            Z[K_XA, ln] = v if Z[R_A, ln] == fc else Z[K_XA, ln]
+    for ln in range(L):  # y_0 = v_a - gamma max(v)
+        Z[K_Y, ln] = Z[K_XA, ln] - Z[R_GAMMA, ln] * Z[K_MM, ln]
+    for c in range(n):
+        for ln in range(L):
+            Z[K_MP, ln] = Z[K_PMP + c, ln]
+            Z[K_MM, ln] = Z[K_PMM + c, ln]
+            Z[K_LA, ln] = 0.0
+        for i in range(c, n):
+            fi = float(i)
+            vr = K_V + i
+            lr = K_L + _tri(i, c)
+            for ln in range(L):
+                v = Z[vr, ln]
+                lv = Z[lr, ln]
+                xp = v + lv
+                xm = v - lv
+                mp = Z[K_MP, ln]
+                mm = Z[K_MM, ln]
+                Z[K_MP, ln] = xp if xp > mp else mp
+                Z[K_MM, ln] = xm if xm > mm else mm
+                Z[K_LA, ln] = lv if Z[R_A, ln] == fi else Z[K_LA, ln]
+        yp = K_Y + 1 + c
+        ym = K_Y + 1 + c + n
+        for ln in range(L):
+            g = Z[R_GAMMA, ln]
+            xa = Z[K_XA, ln]
+            la = Z[K_LA, ln]
+            Z[yp, ln] = (xa + la) - g * Z[K_MP, ln]
+            Z[ym, ln] = (xa - la) - g * Z[K_MM, ln]
+    # yhat, P_yy (weights w_0, w_j), term by term.
+    for ln in range(L):
+        Z[K_YHAT, ln] = Z[K_W0, ln] * Z[K_Y, ln]
+    for j in range(1, 2 * n + 1):
+        yr = K_Y + j
+        for ln in range(L):
+            Z[K_YHAT, ln] += Z[K_WJ, ln] * Z[yr, ln]
+    for ln in range(L):
+        d = Z[K_Y, ln] - Z[K_YHAT, ln]
+        Z[K_PYY, ln] = Z[K_VAR_OBS, ln] + Z[K_W0, ln] * (d * d)
+        Z[K_INNOV, ln] = Z[R_R, ln] - Z[K_YHAT, ln]
+    for j in range(1, 2 * n + 1):
+        yr = K_Y + j
+        for ln in range(L):
+            d = Z[yr, ln] - Z[K_YHAT, ln]
+            Z[K_PYY, ln] += Z[K_WJ, ln] * (d * d)
+            Z[yr, ln] = d  # from here on, y_j - yhat
+    # K = P_vy / P_yy (the 2n spread points; row i of L is 0 right of the diagonal, and those
+    # zero terms are added too, as the scalar sum does), then v <- v + K (r - yhat).
+    for i in range(n):
+        kr = K_K + i
+        for ln in range(L):
+            Z[kr, ln] = 0.0
+        for c in range(n):
+            dp = K_Y + 1 + c
+            dm = K_Y + 1 + c + n
+            if c <= i:
+                lr = K_L + _tri(i, c)
+                for ln in range(L):
+                    wj = Z[K_WJ, ln]
+                    li = Z[lr, ln]
+                    Z[kr, ln] += wj * li * Z[dp, ln] - wj * li * Z[dm, ln]
+            else:
+                for ln in range(L):
+                    wj = Z[K_WJ, ln]
+                    Z[kr, ln] += wj * 0.0 * Z[dp, ln] - wj * 0.0 * Z[dm, ln]
+        vr = K_V + i
+        for ln in range(L):
+            kk = Z[kr, ln] / Z[K_PYY, ln]
+            Z[kr, ln] = kk
+            v = Z[vr, ln]
+            vn = v + kk * Z[K_INNOV, ln]
+            Z[vr, ln] = vn if Z[K_OK, ln] != 0.0 else v
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _grow_block(Z, L, A, learned):
+    """P <- P - K K^T P_yy where the lane's factor existed (if ``learned``), then the
+    decision's prediction step P <- (1 + eta) P; one lane loop per entry."""
+    for i in range(A):
+        ki = K_K + i
+        for c in range(i + 1):
+            kc = K_K + c
+            pr = K_P + _tri(i, c)
+            if learned:
+                for ln in range(L):
+                    p = Z[pr, ln]
+                    pn = p - Z[ki, ln] * Z[kc, ln] * Z[K_PYY, ln]
+                    p = pn if Z[K_OK, ln] != 0.0 else p
+                    Z[pr, ln] = p * Z[K_GROW, ln]
+            else:
+                for ln in range(L):
+                    Z[pr, ln] = Z[pr, ln] * Z[K_GROW, ln]
+
+
+@numba.njit(cache=True, parallel=True, error_model="numpy")
+def simulate_lockstep_ktd(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s_val,
+                          n_actions, sigma2q_init, out_e, out_r, trace, lanes):
+    """kernel.simulate_batch for kalman-ql and kalman-uncertainty, ``lanes`` runs at a time
+    (1 to ``lockstep.ROW``); the signature of :func:`lockstep.simulate_lockstep`
+    (``sigma2q_init`` unused: neither model reads sigma^2_Q)."""
+    R = params.shape[0]
+    T = a_star.shape[0]
+    L = lanes
+    A = n_actions
+    F = s_idx.shape[0]
+    if L < 1 or L > ROW or A > MAX_A or F > MAX_F:
+        raise ValueError("lockstep: lanes must lie in 1..16, n_actions <= 8, features <= 4")
+    pmin = tv[T_PMIN]
+    pmax = tv[T_PMAX]
+    step = tv[T_STEP]
+    n_grid = int(math.floor((pmax - pmin) / step + 0.5)) + 1
+    sigma_max = SIGMA_MAX_FRACTION * (pmax - pmin)
+    eta1 = tv[T_ETA1]
+    eta2 = tv[T_ETA2]
+    width = tv[T_WIDTH]
+    e_min = tv[T_EMIN]
+    e_max = tv[T_EMAX]
+    lam = tv[T_LAM]
+    e0 = tv[T_E0]
+    bonus_values = opts[O_VALUES] == V_KALMAN_BONUS  # else kalman-uncertainty: diag(P) alone
+    cacla = opts[O_CACLA] != 0
+    record = trace.shape[2] == T + 1
+    n_blocks = (R + L - 1) // L
+    for b in numba.prange(n_blocks):
+        i0 = b * L
+        Z = np.zeros((N_KROWS, ROW))
+        key = np.empty(ROW, dtype=np.uint64)
+        u = np.empty(ROW)
+        h_tab = np.empty(n_grid)
+        buf = np.empty(n_grid)
+        mu_tab = np.nan
+        # Per-run parameters (a short last block repeats its last run); v = 0, P = I.
+        for ln in range(L):
+            i = min(i0 + ln, R - 1)
+            Z[R_GAMMA, ln] = params[i, P_GAMMA]
+            Z[R_ALPHA_C, ln] = params[i, P_ALPHA_C]
+            Z[R_ALPHA_A, ln] = params[i, P_ALPHA_A]
+            Z[R_BETA_FIX, ln] = params[i, P_BETA]
+            Z[R_GAIN, ln] = params[i, P_GAIN]
+            Z[R_BONUS, ln] = params[i, P_BONUS]
+            kappa = params[i, P_KAPPA]
+            Z[K_ETA, ln] = params[i, P_ETA]
+            Z[K_GROW, ln] = 1.0 + params[i, P_ETA]
+            Z[K_VAR_OBS, ln] = params[i, P_VAR_OBS]
+            Z[K_SCALE, ln] = A + kappa
+            Z[K_W0, ln] = kappa / (A + kappa)
+            Z[K_WJ, ln] = 1.0 / (2.0 * A + kappa)
+            key[ln] = stream_key(seed, run_ids[i], np.uint64(0))
+            Z[R_E, ln] = e0
+            for j in range(A):
+                Z[K_P + _tri(j, j), ln] = 1.0
+        for t in range(-1, T):
+            if t >= 0:
+                # -- 1. the task answers (a, theta): H from a table shared by the block --
+                a_opt = float(a_star[t])
+                mu_opt = mu_star[t]
+                if mu_opt != mu_tab:
+                    for j in range(n_grid):
+                        h_tab[j] = reengagement(pmin + j * step, mu_opt, width)
+                    mu_tab = mu_opt
+                for ln in range(L):
+                    e = Z[R_E, ln]
+                    h = h_tab[np.int64(Z[R_J, ln])]
+                    up = e + eta1 * h * (e_max - e)  # engagement_step, each case computed
+                    down = e - eta2 * h * (e_min - e)
+                    miss = e + eta2 * (e_min - e)
+                    hit = up if h >= 0.0 else down
+                    e_new = hit if Z[R_A, ln] == a_opt else miss
+                    r = reward(e_new, e, lam, e_min, e_max)
+                    Z[R_R, ln] = r
+                    Z[R_E, ln] = e_new
+                    Z[R_SUME, ln] += e_new
+                    Z[R_SUMR, ln] += r
+                # -- 3. KTD-Q --
+                _ktd_block(Z, L, A)
+                # -- 5, 6. critic and actor (s' = s: the decision's V and ACT serve) --
+                for ln in range(L):
+                    Z[R_ACTA, ln] = 0.0
+                for j in range(A):
+                    fj = float(j)
+                    for ln in range(L):
+                        on = Z[R_A, ln] == fj
+                        Z[R_ACTA, ln] = Z[R_ACT + j, ln] if on else Z[R_ACTA, ln]
+                for ln in range(L):
+                    r = Z[R_R, ln]
+                    v = Z[R_V, ln]
+                    delta = r + Z[R_GAMMA, ln] * v - v
+                    Z[R_DELTA, ln] = delta
+                    err = Z[R_THETA, ln] - Z[R_ACTA, ln]
+                    alpha_a = Z[R_ALPHA_A, ln]
+                    s_pos = alpha_a * err
+                    s_cacla = s_pos if delta > 0.0 else 0.0
+                    s_all = alpha_a * delta * err
+                    Z[R_STEPA, ln] = s_cacla if cacla else s_all
+                for k in range(F):
+                    f = s_val[k]
+                    for ln in range(L):
+                        Z[R_WV + k, ln] += Z[R_ALPHA_C, ln] * Z[R_DELTA, ln] * f
+                    for j in range(A):
+                        fj = float(j)
+                        wr = R_WA + j * MAX_F + k
+                        for ln in range(L):
+                            wa = Z[wr, ln]
+                            wa_new = wa + Z[R_STEPA, ln] * f
+                            Z[wr, ln] = wa_new if Z[R_A, ln] == fj else wa
+            # -- 7. decide: outputs, the KTD prediction step, softmax --
+            for j in range(A):
+                ar = R_ACT + j
+                for ln in range(L):
+                    Z[ar, ln] = 0.0
+                for k in range(F):
+                    f = s_val[k]
+                    wr = R_WA + j * MAX_F + k
+                    for ln in range(L):
+                        Z[ar, ln] += f * Z[wr, ln]
+            for ln in range(L):
+                Z[R_V, ln] = 0.0
+            for k in range(F):
+                f = s_val[k]
+                for ln in range(L):
+                    Z[R_V, ln] += f * Z[R_WV + k, ln]
+            _grow_block(Z, L, A, t >= 0)
+            for ln in range(L):
+                Z[R_BETA, ln] = Z[R_BETA_FIX, ln]
+                Z[R_TOTAL, ln] = 0.0
+            for j in range(A):
+                vr = K_V + j
+                pr = K_P + _tri(j, j)
+                wr = R_WGT + j
+                for ln in range(L):
+                    p_jj = Z[pr, ln]
+                    vb = Z[vr, ln] + Z[R_BONUS, ln] * p_jj
+                    val = vb if bonus_values else p_jj
+                    x = vexp(min(Z[R_BETA, ln] * val, LOGIT_CAP))  # Eq. 3: no shift
+                    Z[wr, ln] = x
+                    Z[R_TOTAL, ln] += x
+            n_bad = 0
+            for ln in range(L):
+                tot = Z[R_TOTAL, ln]
+                n_bad += 0 if (tot > 0.0 and tot < np.inf) else 1
+            if n_bad > 0:  # every term under- or overflowed in some lane: shift by the max
+                for ln in range(L):
+                    tot = Z[R_TOTAL, ln]
+                    if tot > 0.0 and tot < np.inf:
+                        continue
+                    vmax = -np.inf
+                    beta = Z[R_BETA, ln]
+                    for j in range(A):
+                        p_jj = Z[K_P + _tri(j, j), ln]
+                        val = Z[K_V + j, ln] + Z[R_BONUS, ln] * p_jj if bonus_values else p_jj
+                        Z[R_WGT + j, ln] = beta * val
+                        vmax = max(vmax, beta * val)
+                    tot = 0.0
+                    for j in range(A):
+                        x = vexp(Z[R_WGT + j, ln] - vmax)
+                        Z[R_WGT + j, ln] = x
+                        tot += x
+                    Z[R_TOTAL, ln] = tot
+            # The action: the first cumulative weight reaching u * total.
+            for ln in range(L):
+                k1 = key[ln] + GOLDEN
+                key[ln] = k1
+                Z[R_U, ln] = to_unit(mix64(k1)) * Z[R_TOTAL, ln]
+                Z[R_C, ln] = 0.0
+                Z[R_A, ln] = -1.0
+            for j in range(A):
+                fj = float(j)
+                for ln in range(L):
+                    c = Z[R_C, ln] + Z[R_WGT + j, ln]
+                    Z[R_C, ln] = c
+                    hit = (Z[R_A, ln] < 0.0) & (c >= Z[R_U, ln])
+                    Z[R_A, ln] = fj if hit else Z[R_A, ln]
+            n_bad = 0
+            for ln in range(L):
+                n_bad += 1 if Z[R_A, ln] < 0.0 else 0
+            if n_bad > 0:  # rounding left the sum short of the target: last positive weight
+                for ln in range(L):
+                    if Z[R_A, ln] < 0.0:
+                        for j in range(A - 1, -1, -1):
+                            if Z[R_WGT + j, ln] > 0.0:
+                                Z[R_A, ln] = j
+                                break
+            # Its width from the chosen action's variance, G(-g P_aa), floored at 0.1.
+            for ln in range(L):
+                Z[K_PAA, ln] = 0.0
+                Z[R_CENTER, ln] = 0.0
+            for j in range(A):
+                fj = float(j)
+                pr = K_P + _tri(j, j)
+                for ln in range(L):
+                    on = Z[R_A, ln] == fj
+                    Z[K_PAA, ln] = Z[pr, ln] if on else Z[K_PAA, ln]
+                    Z[R_CENTER, ln] = Z[R_ACT + j, ln] if on else Z[R_CENTER, ln]
+            for ln in range(L):
+                sg = vsigmoid_width(sigma_max, -Z[R_GAIN, ln] * Z[K_PAA, ln])
+                Z[R_SIGMA, ln] = max(sg, SIGMA_FLOOR)
+            # The parameter (Eq. 4), drawn on the grid.
+            for ln in range(L):
+                k1 = key[ln] + GOLDEN
+                key[ln] = k1
+                u[ln] = to_unit(mix64(k1))
+            _draw_grid_block(Z, u, buf, L, pmin, step, n_grid)
+            for ln in range(L):
+                Z[R_THETA, ln] = pmin + Z[R_J, ln] * step
+            if record:
+                col = t + 1
+                for ln in range(min(L, R - i0)):
+                    trace[TR_E, i0 + ln, col] = Z[R_E, ln]
+                    trace[TR_EHAT, i0 + ln, col] = Z[R_E, ln]
+                    trace[TR_R, i0 + ln, col] = Z[R_R, ln] if t >= 0 else 0.0
+                    trace[TR_A, i0 + ln, col] = Z[R_A, ln] + 1
+                    trace[TR_THETA, i0 + ln, col] = Z[R_THETA, ln]
+                    trace[TR_BETA, i0 + ln, col] = Z[R_BETA, ln]
+                    trace[TR_SIGMA, i0 + ln, col] = Z[R_SIGMA, ln]
+        for ln in range(min(L, R - i0)):
+            out_e[i0 + ln] = (Z[R_SUME, ln] + e0) / (T + 1)
+            out_r[i0 + ln] = Z[R_SUMR, ln] / (T + 1)
+
+
+__all__ = ["N_KROWS", "simulate_lockstep_ktd"]
