@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -143,6 +144,7 @@ def simulate(
     agent: AgentOptions | None = None,
     progress: Callable[[int], None] | None = None,
     backend: str = "auto",
+    precision: str = "float64",
 ) -> SimResult:
     """Run `runs` independent runs of `model` on `task`.
 
@@ -155,6 +157,10 @@ def simulate(
     runs each slice completes. ``backend`` picks the batched path (:data:`BACKENDS`); the
     two agree to the last bits of the exponentials (within 1e-12), and a run's result
     does not depend on the batch, chunk or thread count on either.
+    ``precision="float32"`` (opt-in, the lockstep path only: backend "lockstep", or "auto"
+    where it picks that path) computes every lane in float32, faster, with statistics
+    within sampling error of float64's but other runs (docs/sweeps.md#float32); the
+    result's arrays are float64 in either precision.
     """
     m = get_model(model)
     task = task or TaskConfig()
@@ -183,6 +189,9 @@ def simulate(
     opts = option_vector(m, task, agent)
     if backend not in BACKENDS:
         raise UsageError(f"backend={backend!r}; valid: {', '.join(BACKENDS)}")
+    if precision not in lockstep.PRECISIONS:
+        raise UsageError(f"precision={precision!r}; valid: {', '.join(lockstep.PRECISIONS)}")
+    asked = backend
     fits = lockstep.supports(opts, task.n_actions, len(s_idx))
     if backend == "auto":
         backend = "lockstep" if fits else "scalar"
@@ -193,6 +202,14 @@ def simulate(
     if backend == "lockstep":
         batch = (lockstep_ktd.simulate_lockstep_ktd if opts[kernel.O_KALMAN]
                  else lockstep.simulate_lockstep)
+    if precision != "float64":
+        if asked == "scalar":
+            raise UsageError(f"precision={precision!r} runs on the lockstep path only; use "
+                             f"backend='lockstep' or 'auto' (the scalar path is float64)")
+        if batch is not lockstep.simulate_lockstep:
+            raise UsageError(f"precision={precision!r} runs on the lockstep path only, which "
+                             f"does not cover {m.name} on this task; use precision='float64'")
+        batch = functools.partial(lockstep.simulate_lockstep, precision=precision)
     out_e = np.empty(runs)
     out_r = np.empty(runs)
     tr = np.empty((kernel.N_TRACE, runs, T + 1) if trace else (kernel.N_TRACE, 0, 0))

@@ -39,7 +39,7 @@ import numba
 import numpy as np
 from llvmlite import ir
 from numba.core import types
-from numba.extending import intrinsic
+from numba.extending import intrinsic, overload
 
 from engagerl.kernel import (
     _LN_GRID_TINY,
@@ -205,6 +205,145 @@ def vsigmoid_width(sigma_max: float, x: float) -> float:
 
 
 # ---------------------------------------------------------------------------------------
+# float32 (``precision="float32"``): the same block loop with every lane quantity a float32,
+# twice the lanes to a vector register. The helpers below are chosen by the type of their
+# arguments (numba.extending.overload), so that one loop body serves both precisions: with
+# float64 arguments each is the float64 function above, unchanged.
+@intrinsic
+def _int32_bits_as_float32(typingctx, x):
+    """The 32 bits of an int32 read as a float32 (a bit cast, no conversion)."""
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.FloatType())
+    return types.float32(types.int32), codegen
+
+
+@intrinsic
+def _fma32(typingctx, a, b, c):
+    """a * b + c in float32, rounded once (llvm.fma.f32)."""
+    def codegen(context, builder, signature, args):
+        f = ir.FloatType()
+        fn = builder.module.declare_intrinsic("llvm.fma", [f], ir.FunctionType(f, [f, f, f]))
+        return builder.call(fn, args)
+    return types.float32(types.float32, types.float32, types.float32), codegen
+
+
+_F32 = np.float32
+_LOG2E_32 = _F32(1.4426950408889634)
+_LN2_HI_32 = _F32(0.693145751953125)  # 15 significant bits: n * hi is exact for |n| < 2^9
+_LN2_LO_32 = _F32(math.log(2.0) - 0.693145751953125)
+_SHIFTER_32 = _F32(12582912.0)  # 1.5 * 2^23: adding it rounds to an integer
+_EXP_LO_32 = _F32(-104.0)  # below -103.98 exp rounds to 0 in float32
+_EXP_HI_32 = _F32(89.0)  # above 88.73 it overflows to inf
+_TAYLOR_32 = tuple(_F32(1.0 / math.factorial(n)) for n in range(8))
+_UNIT_24 = _F32(2.0 ** -24)
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def vexp32(x):
+    """exp(x) of a float32, in float32 arithmetic only (so loops over it vectorise), within
+    a few float32 ulp of the exact value.
+
+    As :func:`vexp`: x = k ln 2 + r with |r| <= ln 2 / 2 (ln 2 in two float32 parts), exp(r)
+    by its Taylor polynomial to degree 7 (truncation below 6e-9 relative, a tenth of a
+    float32 ulp) in fused multiply-adds, times 2^k built from the exponent bits in two
+    halves (gradual underflow and overflow to inf as in libm's expf). NaN gives NaN.
+    """
+    x = min(max(x, _EXP_LO_32), _EXP_HI_32)
+    kf = (x * _LOG2E_32 + _SHIFTER_32) - _SHIFTER_32
+    r = (x - kf * _LN2_HI_32) - kf * _LN2_LO_32
+    c = _TAYLOR_32
+    p = _fma32(c[7], r, c[6])
+    p = _fma32(p, r, c[5])
+    p = _fma32(p, r, c[4])
+    p = _fma32(p, r, c[3])
+    p = _fma32(p, r, c[2])
+    p = _fma32(p, r, c[1])
+    p = _fma32(p, r, c[0])
+    k = np.int32(kf)
+    k1 = k >> np.int32(1)
+    k2 = k - k1
+    s1 = _int32_bits_as_float32((k1 + np.int32(127)) << np.int32(23))
+    s2 = _int32_bits_as_float32((k2 + np.int32(127)) << np.int32(23))
+    return p * s1 * s2
+
+
+def _fexp(x):  # pragma: no cover - typed by its overload only
+    raise NotImplementedError
+
+
+@overload(_fexp, inline="always")
+def _fexp_by_type(x):
+    """exp in the precision of x: :func:`vexp32` for a float32, :func:`vexp` otherwise."""
+    if x == types.float32:
+        return lambda x: vexp32(x)
+    return lambda x: vexp(x)
+
+
+def _sigmoid_width(sigma_max, x):  # pragma: no cover - typed by its overload only
+    raise NotImplementedError
+
+
+@overload(_sigmoid_width, inline="always")
+def _sigmoid_width_by_type(sigma_max, x):
+    """:func:`vsigmoid_width` in the precision of x."""
+    if x == types.float32:
+        one = _F32(1.0)
+        ratio = _F32(SIGMOID_RATIO)
+        return lambda sigma_max, x: sigma_max / (one + ratio * vexp32(x))
+    return lambda sigma_max, x: vsigmoid_width(sigma_max, x)
+
+
+def _reward(e, e_prev, lam, e_min, e_max):  # pragma: no cover - typed by its overload only
+    raise NotImplementedError
+
+
+@overload(_reward, inline="always")
+def _reward_by_type(e, e_prev, lam, e_min, e_max):
+    """task.reward in the precision of e."""
+    if e == types.float32:
+        half_ = _F32(0.5)
+        one = _F32(1.0)
+        two = _F32(2.0)
+
+        def reward32(e, e_prev, lam, e_min, e_max):
+            half = half_ * (e_max - e_min)
+            centre = e_min + half
+            return (one - lam) * (e - centre) / half + lam * two * (e - e_prev)
+        return reward32
+    return lambda e, e_prev, lam, e_min, e_max: reward(e, e_prev, lam, e_min, e_max)
+
+
+def _unit(ft, z):  # pragma: no cover - typed by its overload only
+    raise NotImplementedError
+
+
+@overload(_unit, inline="always")
+def _unit_by_type(ft, z):
+    """A uniform in [0, 1) of type ``ft`` from the 64 bits z: rng.to_unit's 53 bits for
+    float64; for float32 the top 24 bits times 2^-24 (exact, at most 1 - 2^-24: a float64
+    uniform rounded to float32 would reach 1.0)."""
+    if ft.instance_type == types.float32:
+        return lambda ft, z: _F32(np.int64(z >> np.uint64(40))) * _UNIT_24
+    return lambda ft, z: to_unit(z)
+
+
+def _shifts(ft):  # pragma: no cover - typed by its overload only
+    raise NotImplementedError
+
+
+@overload(_shifts, inline="always")
+def _shifts_by_type(ft):
+    """Whether the softmax of this precision subtracts the largest (capped) logit before its
+    exponentials. float64 does not (Eq. 3 as the original, LOGIT_CAP keeping each term
+    finite); float32 does, since its exponential overflows past 88.7 and loses precision
+    below -87 (subnormals): the probabilities are the same as float64's unshifted ones
+    (each logit capped at LOGIT_CAP as there), up to rounding."""
+    if ft.instance_type == types.float32:
+        return lambda ft: True
+    return lambda ft: False
+
+
+# ---------------------------------------------------------------------------------------
 # The block loop.
 #
 # Every number a lane keeps is one element of a single array ``Z`` of rows of ROW floats
@@ -227,6 +366,7 @@ MAX_F = 4
  R_A, R_J, R_D0, R_RAT, R_LRAT, R_Q2, R_SLOW, R_W) = range(32)
 (R_GAMMA, R_ALPHA_Q, R_ALPHA_C, R_ALPHA_A, R_BETA_FIX, R_SIGMA_FIX, R_GAIN, R_BONUS, R_MU,
  R_TAU1, R_TAU2) = range(32, 43)
+R_SHIFT = 43  # (float32) the softmax's largest capped logit
 R_Q = 48
 R_ACT = R_Q + MAX_A
 R_S2Q = R_ACT + MAX_A
@@ -333,11 +473,154 @@ def _scan_grid(buf, j0, right, left, q2, u, n_grid):
     return hi
 
 
-@numba.njit(cache=True, parallel=True, error_model="numpy")
+_GRID_TINY_32 = _F32(GRID_TINY)
+_LN_GRID_TINY_32 = _F32(_LN_GRID_TINY)
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _draw_grid_block32(Z, u, buf, L, pmin, step, n_grid):
+    """:func:`_draw_grid_block` in float32 (Z, u, buf, pmin and step float32).
+
+    The same steps, with two differences. The test for "every weight underflows" keeps
+    float64's threshold (the nearest point's log-weight below about -745, taken with
+    :func:`vexp` in float64), so that float32's earlier underflow (-104) does not send a
+    lane to the last point where float64 would draw the nearest one. The left neighbour's
+    ratio is always its own exponential (float64 divides q2 by the right one's, which in
+    float32 could be a quotient of subnormals).
+    """
+    zero = _F32(0.0)
+    one = _F32(1.0)
+    two = _F32(2.0)
+    half = _F32(0.5)
+    last = _F32(n_grid - 1)
+    n_slow = 0
+    n_deep = 0
+    for ln in range(L):
+        center = Z[R_CENTER, ln]
+        sg = Z[R_SIGMA, ln]
+        jj = _F32(math.floor((center - pmin) / step + half))
+        jj = min(max(jj, zero), last)
+        d0 = pmin + jj * step - center
+        inv2s2 = one / (two * sg * sg)
+        peak = -d0 * d0 * inv2s2
+        deep = peak < _F32(-700.0)
+        fast = (step * step - two * abs(d0) * step) * inv2s2 > _LN_GRID_TINY_32
+        Z[R_J, ln] = jj
+        Z[R_SLOW, ln] = zero if fast else one
+        Z[R_W, ln] = inv2s2
+        Z[R_D0, ln] = d0
+        Z[R_C, ln] = peak
+        n_slow += 0 if fast else 1
+        n_deep += 1 if deep else 0
+    if n_deep > 0:  # rare: the lanes whose every weight underflows (in float64) draw the last
+        for ln in range(L):
+            peak = Z[R_C, ln]
+            if peak < _F32(-700.0) and vexp(np.float64(peak)) == 0.0:
+                Z[R_J, ln] = last
+                n_slow -= 1 if Z[R_SLOW, ln] != zero else 0
+                Z[R_SLOW, ln] = zero
+    if n_slow == 0:
+        return
+    for ln in range(L):
+        d0 = Z[R_D0, ln]
+        inv2s2 = Z[R_W, ln]
+        Z[R_RAT, ln] = vexp32(-(two * d0 * step + step * step) * inv2s2)  # w[j0+1] / w[j0]
+        Z[R_LRAT, ln] = vexp32((two * d0 * step - step * step) * inv2s2)  # w[j0-1] / w[j0]
+        Z[R_Q2, ln] = vexp32(-two * step * step * inv2s2)
+    for ln in range(L):
+        if Z[R_SLOW, ln] != zero:
+            Z[R_J, ln] = _scan_grid32(buf, int(Z[R_J, ln]), Z[R_RAT, ln], Z[R_LRAT, ln],
+                                      Z[R_Q2, ln], u[ln], n_grid)
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _scan_grid32(buf, j0, right, left, q2, u, n_grid):
+    """:func:`_scan_grid` in float32."""
+    one = _F32(1.0)
+    buf[j0] = one
+    total = one
+    hi = j0
+    ratio = right
+    w = one
+    for j in range(j0 + 1, n_grid):
+        w *= ratio
+        if w < _GRID_TINY_32:
+            break
+        buf[j] = w
+        total += w
+        hi = j
+        ratio *= q2
+    lo = j0
+    ratio = left
+    w = one
+    for j in range(j0 - 1, -1, -1):
+        w *= ratio
+        if w < _GRID_TINY_32:
+            break
+        buf[j] = w
+        total += w
+        lo = j
+        ratio *= q2
+    target = u * total
+    c = _F32(0.0)
+    for j in range(lo, hi + 1):
+        c += buf[j]
+        if c >= target:
+            return j
+    return hi
+
+
+def _draw_grid(Z, u, buf, L, pmin, step, n_grid):  # pragma: no cover - typed by its overload
+    raise NotImplementedError
+
+
+@overload(_draw_grid, inline="always")
+def _draw_grid_by_type(Z, u, buf, L, pmin, step, n_grid):
+    """The grid draw in the precision of Z."""
+    if Z.dtype == types.float32:
+        return lambda Z, u, buf, L, pmin, step, n_grid: _draw_grid_block32(
+            Z, u, buf, L, pmin, step, n_grid)
+    return lambda Z, u, buf, L, pmin, step, n_grid: _draw_grid_block(
+        Z, u, buf, L, pmin, step, n_grid)
+
+
+def _sums(Z):  # pragma: no cover - typed by its overload only
+    raise NotImplementedError
+
+
+@overload(_sums, inline="always")
+def _sums_by_type(Z):
+    """The float64 rows (R_SUME, R_SUMR) a block sums its runs' engagement and reward in:
+    Z itself for float64, a small float64 array beside a float32 Z."""
+    if Z.dtype == types.float32:
+        return lambda Z: np.zeros((R_SUMR + 1, ROW))
+    return lambda Z: Z
+
+
+PRECISIONS = {"float64": np.float64, "float32": np.float32}
+"""The lockstep path's precisions (``simulate(..., precision=...)``): the type of every
+number a lane keeps and computes with; a run's means are summed in float64 in both."""
+
+
 def simulate_lockstep(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s_val,
-                      n_actions, sigma2q_init, out_e, out_r, trace, lanes):
+                      n_actions, sigma2q_init, out_e, out_r, trace, lanes,
+                      precision="float64"):
     """kernel.simulate_batch for the models :func:`supports` covers, ``lanes`` runs at a time
-    (1 to :data:`ROW`); the result does not depend on ``lanes``."""
+    (1 to :data:`ROW`), in ``precision`` (:data:`PRECISIONS`); the result does not depend on
+    ``lanes``. out_e, out_r and trace are float64 arrays in either precision."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"lockstep: precision must be one of {', '.join(PRECISIONS)}")
+    _block_loop(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s_val, n_actions,
+                sigma2q_init, out_e, out_r, trace, lanes, PRECISIONS[precision])
+
+
+@numba.njit(cache=True, parallel=True, error_model="numpy")
+def _block_loop(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s_val, n_actions,
+                sigma2q_init, out_e, out_r, trace, lanes, ft):
+    """:func:`simulate_lockstep` with every lane quantity of type ``ft`` (np.float64 or
+    np.float32, passed as an argument so that numba compiles one body per type). Every
+    literal and constant in the lane arithmetic goes through ``ft`` (or a name made from it:
+    zero, one, two, ...), since a float64 literal would make float32 arithmetic float64."""
     R = params.shape[0]
     T = a_star.shape[0]
     L = lanes
@@ -351,13 +634,25 @@ def simulate_lockstep(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s
     n_grid = int(math.floor((pmax - pmin) / step + 0.5)) + 1
     sigma_max = SIGMA_MAX_FRACTION * (pmax - pmin)
     x_sat = saturation_point(sigma_max)
-    eta1 = tv[T_ETA1]
-    eta2 = tv[T_ETA2]
+    # The lane arithmetic's numbers, in the block's precision.
+    zero = ft(0.0)
+    one = ft(1.0)
+    two = ft(2.0)
+    inf = ft(np.inf)
+    cap = ft(LOGIT_CAP)
+    floor = ft(SIGMA_FLOOR)
+    shift = _shifts(ft)
+    pmin_l = ft(pmin)
+    step_l = ft(step)
+    smax = ft(sigma_max)
+    xsat = ft(x_sat)
+    eta1 = ft(tv[T_ETA1])
+    eta2 = ft(tv[T_ETA2])
     width = tv[T_WIDTH]
-    e_min = tv[T_EMIN]
-    e_max = tv[T_EMAX]
-    lam = tv[T_LAM]
-    e0 = tv[T_E0]
+    e_min = ft(tv[T_EMIN])
+    e_max = ft(tv[T_EMAX])
+    lam = ft(tv[T_LAM])
+    e0 = ft(tv[T_E0])
     values_rule = opts[O_VALUES]
     beta_rule = opts[O_BETA]
     sigma_rule = opts[O_SIGMA]
@@ -370,17 +665,18 @@ def simulate_lockstep(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s
     beta_m1 = beta_rule == B_META1
     beta_m2 = beta_rule == B_META2
     tcds = A == 6 and F == 2
-    f0 = s_val[0]
-    f1 = s_val[1] if F > 1 else 0.0
+    f0 = ft(s_val[0])
+    f1 = ft(s_val[1]) if F > 1 else zero
     record = trace.shape[2] == T + 1
     n_blocks = (R + L - 1) // L
     for b in numba.prange(n_blocks):
         i0 = b * L
-        Z = np.zeros((N_ROWS, ROW))
+        Z = np.zeros((N_ROWS, ROW), dtype=ft)
+        acc = _sums(Z)  # the sums of e and r (float64 rows: Z itself in float64)
         key = np.empty(ROW, dtype=np.uint64)
-        u = np.empty(ROW)
-        h_tab = np.empty(n_grid)
-        buf = np.empty(n_grid)
+        u = np.empty(ROW, dtype=ft)
+        h_tab = np.empty(n_grid, dtype=ft)
+        buf = np.empty(n_grid, dtype=ft)
         mu_tab = np.nan
         # Per-run parameters (a short last block repeats its last run).
         for ln in range(L):
@@ -403,7 +699,7 @@ def simulate_lockstep(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s
         for t in range(-1, T):
             if t >= 0:
                 # -- phase 1: the task answers (a, theta): H from a table shared by the block
-                a_opt = float(a_star[t])
+                a_opt = ft(a_star[t])
                 mu_opt = mu_star[t]
                 if mu_opt != mu_tab:
                     for j in range(n_grid):
@@ -415,13 +711,13 @@ def simulate_lockstep(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s
                     up = e + eta1 * h * (e_max - e)  # engagement_step, each case computed
                     down = e - eta2 * h * (e_min - e)
                     miss = e + eta2 * (e_min - e)
-                    hit = up if h >= 0.0 else down
+                    hit = up if h >= zero else down
                     e_new = hit if Z[R_A, ln] == a_opt else miss
-                    r = reward(e_new, e, lam, e_min, e_max)
+                    r = _reward(e_new, e, lam, e_min, e_max)
                     Z[R_R, ln] = r
                     Z[R_E, ln] = e_new
-                    Z[R_SUME, ln] += e_new
-                    Z[R_SUMR, ln] += r
+                    acc[R_SUME, ln] += e_new
+                    acc[R_SUMR, ln] += r
                 # -- phase 2: meta-learning (Eq. 7) --
                 if need_m1 or need_m2:
                     for ln in range(L):
@@ -438,33 +734,33 @@ def simulate_lockstep(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s
                 if tcds:  # one loop over the lanes, the actions written out
                     for ln in range(L):
                         a = Z[R_A, ln]
-                        qmax = -np.inf
-                        q_sa = 0.0
-                        act_a = 0.0
+                        qmax = -inf
+                        q_sa = zero
+                        act_a = zero
                         qj = Z[R_Q + 0, ln]
                         qmax = max(qmax, qj)
-                        q_sa = qj if a == 0.0 else q_sa
-                        act_a = Z[R_ACT + 0, ln] if a == 0.0 else act_a
+                        q_sa = qj if a == ft(0) else q_sa
+                        act_a = Z[R_ACT + 0, ln] if a == ft(0) else act_a
                         qj = Z[R_Q + 1, ln]
                         qmax = max(qmax, qj)
-                        q_sa = qj if a == 1.0 else q_sa
-                        act_a = Z[R_ACT + 1, ln] if a == 1.0 else act_a
+                        q_sa = qj if a == ft(1) else q_sa
+                        act_a = Z[R_ACT + 1, ln] if a == ft(1) else act_a
                         qj = Z[R_Q + 2, ln]
                         qmax = max(qmax, qj)
-                        q_sa = qj if a == 2.0 else q_sa
-                        act_a = Z[R_ACT + 2, ln] if a == 2.0 else act_a
+                        q_sa = qj if a == ft(2) else q_sa
+                        act_a = Z[R_ACT + 2, ln] if a == ft(2) else act_a
                         qj = Z[R_Q + 3, ln]
                         qmax = max(qmax, qj)
-                        q_sa = qj if a == 3.0 else q_sa
-                        act_a = Z[R_ACT + 3, ln] if a == 3.0 else act_a
+                        q_sa = qj if a == ft(3) else q_sa
+                        act_a = Z[R_ACT + 3, ln] if a == ft(3) else act_a
                         qj = Z[R_Q + 4, ln]
                         qmax = max(qmax, qj)
-                        q_sa = qj if a == 4.0 else q_sa
-                        act_a = Z[R_ACT + 4, ln] if a == 4.0 else act_a
+                        q_sa = qj if a == ft(4) else q_sa
+                        act_a = Z[R_ACT + 4, ln] if a == ft(4) else act_a
                         qj = Z[R_Q + 5, ln]
                         qmax = max(qmax, qj)
-                        q_sa = qj if a == 5.0 else q_sa
-                        act_a = Z[R_ACT + 5, ln] if a == 5.0 else act_a
+                        q_sa = qj if a == ft(5) else q_sa
+                        act_a = Z[R_ACT + 5, ln] if a == ft(5) else act_a
                         r = Z[R_R, ln]
                         v = Z[R_V, ln]
                         gamma = Z[R_GAMMA, ln]
@@ -473,7 +769,7 @@ def simulate_lockstep(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s
                         err = Z[R_THETA, ln] - act_a
                         alpha_a = Z[R_ALPHA_A, ln]
                         s_pos = alpha_a * err
-                        s_cacla = s_pos if delta > 0.0 else 0.0
+                        s_cacla = s_pos if delta > zero else zero
                         s_all = alpha_a * delta * err
                         step_a = s_cacla if cacla else s_all
                         aq = Z[R_ALPHA_Q, ln]
@@ -482,9 +778,9 @@ def simulate_lockstep(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s
                         dwv = Z[R_ALPHA_C, ln] * delta
                         Z[R_DQ, ln] = dq
                         Z[R_DELTA, ln] = delta
-                        on = a == 0.0
+                        on = a == ft(0)
                         old = Z[R_S2Q + 0, ln]
-                        new = (1.0 - aq) * old + dqs
+                        new = (one - aq) * old + dqs
                         Z[R_S2Q + 0, ln] = new if (on and need_s2q) else old
                         w = Z[R_WQ + 0, ln]
                         wn = w + dwq * f0
@@ -498,9 +794,9 @@ def simulate_lockstep(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s
                         w = Z[R_WA + 1, ln]
                         wn = w + step_a * f1
                         Z[R_WA + 1, ln] = wn if on else w
-                        on = a == 1.0
+                        on = a == ft(1)
                         old = Z[R_S2Q + 1, ln]
-                        new = (1.0 - aq) * old + dqs
+                        new = (one - aq) * old + dqs
                         Z[R_S2Q + 1, ln] = new if (on and need_s2q) else old
                         w = Z[R_WQ + 4, ln]
                         wn = w + dwq * f0
@@ -514,9 +810,9 @@ def simulate_lockstep(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s
                         w = Z[R_WA + 5, ln]
                         wn = w + step_a * f1
                         Z[R_WA + 5, ln] = wn if on else w
-                        on = a == 2.0
+                        on = a == ft(2)
                         old = Z[R_S2Q + 2, ln]
-                        new = (1.0 - aq) * old + dqs
+                        new = (one - aq) * old + dqs
                         Z[R_S2Q + 2, ln] = new if (on and need_s2q) else old
                         w = Z[R_WQ + 8, ln]
                         wn = w + dwq * f0
@@ -530,9 +826,9 @@ def simulate_lockstep(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s
                         w = Z[R_WA + 9, ln]
                         wn = w + step_a * f1
                         Z[R_WA + 9, ln] = wn if on else w
-                        on = a == 3.0
+                        on = a == ft(3)
                         old = Z[R_S2Q + 3, ln]
-                        new = (1.0 - aq) * old + dqs
+                        new = (one - aq) * old + dqs
                         Z[R_S2Q + 3, ln] = new if (on and need_s2q) else old
                         w = Z[R_WQ + 12, ln]
                         wn = w + dwq * f0
@@ -546,9 +842,9 @@ def simulate_lockstep(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s
                         w = Z[R_WA + 13, ln]
                         wn = w + step_a * f1
                         Z[R_WA + 13, ln] = wn if on else w
-                        on = a == 4.0
+                        on = a == ft(4)
                         old = Z[R_S2Q + 4, ln]
-                        new = (1.0 - aq) * old + dqs
+                        new = (one - aq) * old + dqs
                         Z[R_S2Q + 4, ln] = new if (on and need_s2q) else old
                         w = Z[R_WQ + 16, ln]
                         wn = w + dwq * f0
@@ -562,9 +858,9 @@ def simulate_lockstep(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s
                         w = Z[R_WA + 17, ln]
                         wn = w + step_a * f1
                         Z[R_WA + 17, ln] = wn if on else w
-                        on = a == 5.0
+                        on = a == ft(5)
                         old = Z[R_S2Q + 5, ln]
-                        new = (1.0 - aq) * old + dqs
+                        new = (one - aq) * old + dqs
                         Z[R_S2Q + 5, ln] = new if (on and need_s2q) else old
                         w = Z[R_WQ + 20, ln]
                         wn = w + dwq * f0
@@ -582,9 +878,9 @@ def simulate_lockstep(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s
                         Z[R_WV + 1, ln] += dwv * f1
                 else:
                     for ln in range(L):
-                        Z[R_QMAX, ln] = -np.inf
+                        Z[R_QMAX, ln] = -inf
                     for j in range(A):
-                        fj = float(j)
+                        fj = ft(j)
                         for ln in range(L):
                             qj = Z[R_Q + j, ln]
                             on = Z[R_A, ln] == fj
@@ -602,24 +898,24 @@ def simulate_lockstep(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s
                         alpha_a = Z[R_ALPHA_A, ln]
                         if cacla:
                             s_pos = alpha_a * err
-                            Z[R_STEPA, ln] = s_pos if delta > 0.0 else 0.0
+                            Z[R_STEPA, ln] = s_pos if delta > zero else zero
                         else:
                             Z[R_STEPA, ln] = alpha_a * delta * err
                     if need_s2q:
                         for j in range(A):
-                            fj = float(j)
+                            fj = ft(j)
                             for ln in range(L):
                                 aq = Z[R_ALPHA_Q, ln]
                                 dq = Z[R_DQ, ln]
                                 old = Z[R_S2Q + j, ln]
-                                new = (1.0 - aq) * old + aq * dq * dq
+                                new = (one - aq) * old + aq * dq * dq
                                 Z[R_S2Q + j, ln] = new if Z[R_A, ln] == fj else old
                     for k in range(F):
-                        f = s_val[k]
+                        f = ft(s_val[k])
                         for ln in range(L):
                             Z[R_WV + k, ln] += Z[R_ALPHA_C, ln] * Z[R_DELTA, ln] * f
                         for j in range(A):
-                            fj = float(j)
+                            fj = ft(j)
                             for ln in range(L):
                                 on = Z[R_A, ln] == fj
                                 wq = Z[R_WQ + j * MAX_F + k, ln]
@@ -629,56 +925,76 @@ def simulate_lockstep(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s
                                 Z[R_WQ + j * MAX_F + k, ln] = wq_new if on else wq
                                 Z[R_WA + j * MAX_F + k, ln] = wa_new if on else wa
             # -- phase 4: decide --
+            if tcds and shift:  # float32: each lane's largest capped logit, for the softmax
+                for ln in range(L):
+                    b_m1 = max(zero, Z[R_M1, ln] + two)
+                    b_m2 = max(zero, Z[R_M2, ln] + two)
+                    b_2 = b_m2 if beta_m2 else Z[R_BETA_FIX, ln]
+                    beta = b_m1 if beta_m1 else b_2
+                    bonus = Z[R_BONUS, ln]
+                    top = -inf
+                    for j in range(6):
+                        qj = (zero + f0 * Z[R_WQ + 4 * j, ln]) + f1 * Z[R_WQ + 4 * j + 1, ln]
+                        vj = qj + bonus * Z[R_S2Q + j, ln]
+                        top = max(top, min(beta * (vj if bonus_values else qj), cap))
+                    Z[R_SHIFT, ln] = top
             if tcds:  # 6 actions, 2 features: one loop over the lanes, the actions written out
                 for ln in range(L):
-                    b_m1 = max(0.0, Z[R_M1, ln] + 2.0)
-                    b_m2 = max(0.0, Z[R_M2, ln] + 2.0)
+                    b_m1 = max(zero, Z[R_M1, ln] + two)
+                    b_m2 = max(zero, Z[R_M2, ln] + two)
                     b_2 = b_m2 if beta_m2 else Z[R_BETA_FIX, ln]
                     beta = b_m1 if beta_m1 else b_2
                     Z[R_BETA, ln] = beta
-                    Z[R_V, ln] = (0.0 + f0 * Z[R_WV, ln]) + f1 * Z[R_WV + 1, ln]
+                    Z[R_V, ln] = (zero + f0 * Z[R_WV, ln]) + f1 * Z[R_WV + 1, ln]
                     bonus = Z[R_BONUS, ln]
-                    total = 0.0
-                    q0 = (0.0 + f0 * Z[R_WQ, ln]) + f1 * Z[R_WQ + 1, ln]
+                    total = zero
+                    m = Z[R_SHIFT, ln] if shift else zero
+                    q0 = (zero + f0 * Z[R_WQ, ln]) + f1 * Z[R_WQ + 1, ln]
                     Z[R_Q + 0, ln] = q0
-                    Z[R_ACT + 0, ln] = (0.0 + f0 * Z[R_WA, ln]) + f1 * Z[R_WA + 1, ln]
+                    Z[R_ACT + 0, ln] = (zero + f0 * Z[R_WA, ln]) + f1 * Z[R_WA + 1, ln]
                     vb0 = q0 + bonus * Z[R_S2Q + 0, ln]
-                    x0 = vexp(min(beta * (vb0 if bonus_values else q0), LOGIT_CAP))
+                    l0 = min(beta * (vb0 if bonus_values else q0), cap)
+                    x0 = _fexp(l0 - m if shift else l0)
                     Z[R_WGT + 0, ln] = x0
                     total += x0
-                    q1 = (0.0 + f0 * Z[R_WQ + 4, ln]) + f1 * Z[R_WQ + 4 + 1, ln]
+                    q1 = (zero + f0 * Z[R_WQ + 4, ln]) + f1 * Z[R_WQ + 4 + 1, ln]
                     Z[R_Q + 1, ln] = q1
-                    Z[R_ACT + 1, ln] = (0.0 + f0 * Z[R_WA + 4, ln]) + f1 * Z[R_WA + 4 + 1, ln]
+                    Z[R_ACT + 1, ln] = (zero + f0 * Z[R_WA + 4, ln]) + f1 * Z[R_WA + 4 + 1, ln]
                     vb1 = q1 + bonus * Z[R_S2Q + 1, ln]
-                    x1 = vexp(min(beta * (vb1 if bonus_values else q1), LOGIT_CAP))
+                    l1 = min(beta * (vb1 if bonus_values else q1), cap)
+                    x1 = _fexp(l1 - m if shift else l1)
                     Z[R_WGT + 1, ln] = x1
                     total += x1
-                    q2 = (0.0 + f0 * Z[R_WQ + 8, ln]) + f1 * Z[R_WQ + 8 + 1, ln]
+                    q2 = (zero + f0 * Z[R_WQ + 8, ln]) + f1 * Z[R_WQ + 8 + 1, ln]
                     Z[R_Q + 2, ln] = q2
-                    Z[R_ACT + 2, ln] = (0.0 + f0 * Z[R_WA + 8, ln]) + f1 * Z[R_WA + 8 + 1, ln]
+                    Z[R_ACT + 2, ln] = (zero + f0 * Z[R_WA + 8, ln]) + f1 * Z[R_WA + 8 + 1, ln]
                     vb2 = q2 + bonus * Z[R_S2Q + 2, ln]
-                    x2 = vexp(min(beta * (vb2 if bonus_values else q2), LOGIT_CAP))
+                    l2 = min(beta * (vb2 if bonus_values else q2), cap)
+                    x2 = _fexp(l2 - m if shift else l2)
                     Z[R_WGT + 2, ln] = x2
                     total += x2
-                    q3 = (0.0 + f0 * Z[R_WQ + 12, ln]) + f1 * Z[R_WQ + 12 + 1, ln]
+                    q3 = (zero + f0 * Z[R_WQ + 12, ln]) + f1 * Z[R_WQ + 12 + 1, ln]
                     Z[R_Q + 3, ln] = q3
-                    Z[R_ACT + 3, ln] = (0.0 + f0 * Z[R_WA + 12, ln]) + f1 * Z[R_WA + 12 + 1, ln]
+                    Z[R_ACT + 3, ln] = (zero + f0 * Z[R_WA + 12, ln]) + f1 * Z[R_WA + 12 + 1, ln]
                     vb3 = q3 + bonus * Z[R_S2Q + 3, ln]
-                    x3 = vexp(min(beta * (vb3 if bonus_values else q3), LOGIT_CAP))
+                    l3 = min(beta * (vb3 if bonus_values else q3), cap)
+                    x3 = _fexp(l3 - m if shift else l3)
                     Z[R_WGT + 3, ln] = x3
                     total += x3
-                    q4 = (0.0 + f0 * Z[R_WQ + 16, ln]) + f1 * Z[R_WQ + 16 + 1, ln]
+                    q4 = (zero + f0 * Z[R_WQ + 16, ln]) + f1 * Z[R_WQ + 16 + 1, ln]
                     Z[R_Q + 4, ln] = q4
-                    Z[R_ACT + 4, ln] = (0.0 + f0 * Z[R_WA + 16, ln]) + f1 * Z[R_WA + 16 + 1, ln]
+                    Z[R_ACT + 4, ln] = (zero + f0 * Z[R_WA + 16, ln]) + f1 * Z[R_WA + 16 + 1, ln]
                     vb4 = q4 + bonus * Z[R_S2Q + 4, ln]
-                    x4 = vexp(min(beta * (vb4 if bonus_values else q4), LOGIT_CAP))
+                    l4 = min(beta * (vb4 if bonus_values else q4), cap)
+                    x4 = _fexp(l4 - m if shift else l4)
                     Z[R_WGT + 4, ln] = x4
                     total += x4
-                    q5 = (0.0 + f0 * Z[R_WQ + 20, ln]) + f1 * Z[R_WQ + 20 + 1, ln]
+                    q5 = (zero + f0 * Z[R_WQ + 20, ln]) + f1 * Z[R_WQ + 20 + 1, ln]
                     Z[R_Q + 5, ln] = q5
-                    Z[R_ACT + 5, ln] = (0.0 + f0 * Z[R_WA + 20, ln]) + f1 * Z[R_WA + 20 + 1, ln]
+                    Z[R_ACT + 5, ln] = (zero + f0 * Z[R_WA + 20, ln]) + f1 * Z[R_WA + 20 + 1, ln]
                     vb5 = q5 + bonus * Z[R_S2Q + 5, ln]
-                    x5 = vexp(min(beta * (vb5 if bonus_values else q5), LOGIT_CAP))
+                    l5 = min(beta * (vb5 if bonus_values else q5), cap)
+                    x5 = _fexp(l5 - m if shift else l5)
                     Z[R_WGT + 5, ln] = x5
                     total += x5
                     Z[R_TOTAL, ln] = total
@@ -688,49 +1004,60 @@ def simulate_lockstep(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s
                         Z[R_Q + j, ln] = 0.0
                         Z[R_ACT + j, ln] = 0.0
                     for k in range(F):
-                        f = s_val[k]
+                        f = ft(s_val[k])
                         for ln in range(L):
                             Z[R_Q + j, ln] += f * Z[R_WQ + j * MAX_F + k, ln]
                             Z[R_ACT + j, ln] += f * Z[R_WA + j * MAX_F + k, ln]
                 for ln in range(L):
                     Z[R_V, ln] = 0.0
                 for k in range(F):
-                    f = s_val[k]
+                    f = ft(s_val[k])
                     for ln in range(L):
                         Z[R_V, ln] += f * Z[R_WV + k, ln]
                 if beta_rule == B_META1:
                     for ln in range(L):
-                        Z[R_BETA, ln] = max(0.0, Z[R_M1, ln] + 2.0)
+                        Z[R_BETA, ln] = max(zero, Z[R_M1, ln] + two)
                 elif beta_rule == B_META2:
                     for ln in range(L):
-                        Z[R_BETA, ln] = max(0.0, Z[R_M2, ln] + 2.0)
+                        Z[R_BETA, ln] = max(zero, Z[R_M2, ln] + two)
                 else:
                     for ln in range(L):
                         Z[R_BETA, ln] = Z[R_BETA_FIX, ln]
                 for ln in range(L):
                     Z[R_TOTAL, ln] = 0.0
+                if shift:  # float32: the largest capped logit of each lane
+                    for ln in range(L):
+                        Z[R_SHIFT, ln] = -inf
+                    for j in range(A):
+                        for ln in range(L):
+                            v = Z[R_Q + j, ln] + Z[R_BONUS, ln] * Z[R_S2Q + j, ln]
+                            vj = v if bonus_values else Z[R_Q + j, ln]
+                            lj = min(Z[R_BETA, ln] * vj, cap)
+                            Z[R_SHIFT, ln] = max(Z[R_SHIFT, ln], lj)
                 for j in range(A):
                     if bonus_values:
                         for ln in range(L):
                             v = Z[R_Q + j, ln] + Z[R_BONUS, ln] * Z[R_S2Q + j, ln]
-                            x = vexp(min(Z[R_BETA, ln] * v, LOGIT_CAP))  # Eq. 3: no shift
+                            lj = min(Z[R_BETA, ln] * v, cap)  # Eq. 3: no shift (float64)
+                            x = _fexp(lj - Z[R_SHIFT, ln] if shift else lj)
                             Z[R_WGT + j, ln] = x
                             Z[R_TOTAL, ln] += x
                     else:
                         for ln in range(L):
-                            x = vexp(min(Z[R_BETA, ln] * Z[R_Q + j, ln], LOGIT_CAP))
+                            lj = min(Z[R_BETA, ln] * Z[R_Q + j, ln], cap)
+                            x = _fexp(lj - Z[R_SHIFT, ln] if shift else lj)
                             Z[R_WGT + j, ln] = x
                             Z[R_TOTAL, ln] += x
             n_bad = 0
             for ln in range(L):
                 tot = Z[R_TOTAL, ln]
-                n_bad += 0 if (tot > 0.0 and tot < np.inf) else 1
+                n_bad += 0 if (tot > zero and tot < inf) else 1
             if n_bad > 0:  # every term under- or overflowed in some lane: shift by the max
                 for ln in range(L):
                     tot = Z[R_TOTAL, ln]
-                    if tot > 0.0 and tot < np.inf:
+                    if tot > zero and tot < inf:
                         continue
-                    vmax = -np.inf
+                    vmax = -inf
                     beta = Z[R_BETA, ln]
                     for j in range(A):
                         v = Z[R_Q + j, ln]
@@ -738,9 +1065,9 @@ def simulate_lockstep(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s
                             v = v + Z[R_BONUS, ln] * Z[R_S2Q + j, ln]
                         Z[R_WGT + j, ln] = beta * v
                         vmax = max(vmax, beta * v)
-                    tot = 0.0
+                    tot = zero
                     for j in range(A):
-                        x = vexp(Z[R_WGT + j, ln] - vmax)
+                        x = _fexp(Z[R_WGT + j, ln] - vmax)
                         Z[R_WGT + j, ln] = x
                         tot += x
                     Z[R_TOTAL, ln] = tot
@@ -748,24 +1075,24 @@ def simulate_lockstep(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s
             for ln in range(L):
                 k1 = key[ln] + GOLDEN
                 key[ln] = k1
-                Z[R_U, ln] = to_unit(mix64(k1)) * Z[R_TOTAL, ln]
+                Z[R_U, ln] = _unit(ft, mix64(k1)) * Z[R_TOTAL, ln]
                 Z[R_C, ln] = 0.0
                 Z[R_A, ln] = -1.0
             for j in range(A):
-                fj = float(j)
+                fj = ft(j)
                 for ln in range(L):
                     c = Z[R_C, ln] + Z[R_WGT + j, ln]
                     Z[R_C, ln] = c
-                    hit = (Z[R_A, ln] < 0.0) & (c >= Z[R_U, ln])
+                    hit = (Z[R_A, ln] < zero) & (c >= Z[R_U, ln])
                     Z[R_A, ln] = fj if hit else Z[R_A, ln]
             n_bad = 0
             for ln in range(L):
-                n_bad += 1 if Z[R_A, ln] < 0.0 else 0
+                n_bad += 1 if Z[R_A, ln] < zero else 0
             if n_bad > 0:  # rounding left the sum short of the target: last positive weight
                 for ln in range(L):
-                    if Z[R_A, ln] < 0.0:
+                    if Z[R_A, ln] < zero:
                         for j in range(A - 1, -1, -1):
-                            if Z[R_WGT + j, ln] > 0.0:
+                            if Z[R_WGT + j, ln] > zero:
                                 Z[R_A, ln] = j
                                 break
             # Its exploration width, floored at 0.1.
@@ -773,24 +1100,24 @@ def simulate_lockstep(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s
                 Z[R_S2A, ln] = 0.0
                 Z[R_CENTER, ln] = 0.0
             for j in range(A):
-                fj = float(j)
+                fj = ft(j)
                 for ln in range(L):
                     on = Z[R_A, ln] == fj
                     Z[R_S2A, ln] = Z[R_S2Q + j, ln] if on else Z[R_S2A, ln]
                     Z[R_CENTER, ln] = Z[R_ACT + j, ln] if on else Z[R_CENTER, ln]
             if sigma_rule == S_FIXED:
                 for ln in range(L):
-                    Z[R_SIGMA, ln] = max(Z[R_SIGMA_FIX, ln], SIGMA_FLOOR)
+                    Z[R_SIGMA, ln] = max(Z[R_SIGMA_FIX, ln], floor)
             elif sigma_rule == S_SIGMA2Q:
                 for ln in range(L):
-                    sg = vsigmoid_width(sigma_max, -Z[R_GAIN, ln] * Z[R_S2A, ln])
-                    Z[R_SIGMA, ln] = max(sg, SIGMA_FLOOR)
+                    sg = _sigmoid_width(smax, -Z[R_GAIN, ln] * Z[R_S2A, ln])
+                    Z[R_SIGMA, ln] = max(sg, floor)
             elif sigma_rule == S_SIGMA2Q_META1:
                 for ln in range(L):
                     g = Z[R_GAIN, ln]
-                    sg = vsigmoid_width(sigma_max, -g * Z[R_S2A, ln]) + vsigmoid_width(
-                        sigma_max, g * Z[R_M1, ln])
-                    Z[R_SIGMA, ln] = max(sg, SIGMA_FLOOR)
+                    sg = _sigmoid_width(smax, -g * Z[R_S2A, ln]) + _sigmoid_width(
+                        smax, g * Z[R_M1, ln])
+                    Z[R_SIGMA, ln] = max(sg, floor)
             else:
                 m_row = R_M1 if sigma_rule == S_META1 else R_M2
                 l_row = R_RLONG if sigma_rule == S_META1 else R_RHAT
@@ -799,17 +1126,17 @@ def simulate_lockstep(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s
                         x = Z[R_GAIN, ln] * Z[R_MU, ln] * (Z[R_RSHORT, ln] - Z[l_row, ln])
                     else:
                         x = Z[R_GAIN, ln] * Z[m_row, ln]
-                    sw = vsigmoid_width(sigma_max, x)
-                    sg = SIGMA_FLOOR if x > x_sat else sw
-                    Z[R_SIGMA, ln] = max(sg, SIGMA_FLOOR)
+                    sw = _sigmoid_width(smax, x)
+                    sg = floor if x > xsat else sw
+                    Z[R_SIGMA, ln] = max(sg, floor)
             # The parameter (Eq. 4), drawn on the grid.
             for ln in range(L):
                 k1 = key[ln] + GOLDEN
                 key[ln] = k1
-                u[ln] = to_unit(mix64(k1))
-            _draw_grid_block(Z, u, buf, L, pmin, step, n_grid)
+                u[ln] = _unit(ft, mix64(k1))
+            _draw_grid(Z, u, buf, L, pmin_l, step_l, n_grid)
             for ln in range(L):
-                Z[R_THETA, ln] = pmin + Z[R_J, ln] * step
+                Z[R_THETA, ln] = pmin_l + Z[R_J, ln] * step_l
             if record:
                 col = t + 1
                 for ln in range(min(L, R - i0)):
@@ -821,8 +1148,9 @@ def simulate_lockstep(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s
                     trace[TR_BETA, i0 + ln, col] = Z[R_BETA, ln]
                     trace[TR_SIGMA, i0 + ln, col] = Z[R_SIGMA, ln]
         for ln in range(min(L, R - i0)):
-            out_e[i0 + ln] = (Z[R_SUME, ln] + e0) / (T + 1)
-            out_r[i0 + ln] = Z[R_SUMR, ln] / (T + 1)
+            out_e[i0 + ln] = (acc[R_SUME, ln] + e0) / (T + 1)
+            out_r[i0 + ln] = acc[R_SUMR, ln] / (T + 1)
 
 
-__all__ = ["LANES", "MAX_A", "MAX_F", "N_TRACE", "ROW", "simulate_lockstep", "supports", "vexp"]
+__all__ = ["LANES", "MAX_A", "MAX_F", "N_TRACE", "ROW", "simulate_lockstep",
+           "supports", "vexp"]
