@@ -6,9 +6,14 @@ Cholesky factor whose square roots and divisions form one long dependency chain,
 sigma points and their maxima, every step. Here, as in :mod:`engagerl.lockstep`, a thread
 advances a block of runs together, every number of a run one element of a row of the
 block's state ``Z`` (the layout of :mod:`engagerl.lockstep`, with the Kalman rows after
-its own), and each operation of the update is one loop over the lanes without branches,
-which the compiler turns into vector instructions: the square roots and divisions of 16
-factorisations at once, each lane's chain independent of its neighbours'.
+its own), and the update is a few loops over the lanes without branches, which the
+compiler turns into vector instructions: the square roots and divisions of 16
+factorisations at once, each lane's chain independent of its neighbours'. For the TCDS
+shape (6 actions) the factor is written out entry by entry and the update is 14 lane loops
+(:func:`_ktd_lanes6`); other action counts take one lane loop per operation
+(:func:`_ktd_block`, about 200 of them for 6 actions: 1.9x slower a step, measured on
+kalman-ql). The square root is llvm.sqrt (:func:`_sqrt`): numba's math.sqrt calls libm,
+whose errno branch kept every loop holding one scalar.
 
 Each lane computes exactly the scalar path's operations in the scalar path's order (the
 factor's entries, the maxima scanned row by row with the same strict comparison, the sums
@@ -39,6 +44,9 @@ import math
 
 import numba
 import numpy as np
+from llvmlite import ir
+from numba.core import types
+from numba.extending import intrinsic
 
 from engagerl.kernel import (
     LOGIT_CAP,
@@ -133,6 +141,18 @@ K_PMM = K_PMP + MAX_A  # and of v_i (minus points)
 N_KROWS = K_PMM + MAX_A
 
 
+@intrinsic
+def _sqrt(typingctx, x):
+    """The square root, correctly rounded (llvm.sqrt: one instruction, and it vectorises;
+    numba's math.sqrt calls libm's, whose errno path for x < 0 keeps a loop scalar). NaN
+    for x < 0."""
+    def codegen(context, builder, signature, args):
+        d = ir.DoubleType()
+        fn = builder.module.declare_intrinsic("llvm.sqrt", [d], ir.FunctionType(d, [d]))
+        return builder.call(fn, args)
+    return types.float64(types.float64), codegen
+
+
 @numba.njit(cache=True, inline="always")
 def _tri(i: int, j: int) -> int:
     return i * (i + 1) // 2 + j
@@ -171,7 +191,7 @@ def _ktd_block(Z, L, A):
                     s = Z[K_T, ln]
                     good = s > 0.0
                     Z[K_OK, ln] = Z[K_OK, ln] if good else 0.0
-                    Z[jj, ln] = math.sqrt(s)  # NaN where s < 0: that lane's update is dropped
+                    Z[jj, ln] = _sqrt(s)  # NaN where s < 0: that lane's update is dropped
             else:
                 ij = K_L + _tri(i, j)
                 for ln in range(L):
@@ -268,6 +288,134 @@ def _ktd_block(Z, L, A):
             v = Z[vr, ln]
             vn = v + kk * Z[K_INNOV, ln]
             Z[vr, ln] = vn if Z[K_OK, ln] != 0.0 else v
+
+
+TCDS_A = 6
+"""Actions of the TCDS task: :func:`_ktd_lanes6` has them as a constant."""
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _ktd_lanes6(Z, L):
+    """:func:`_ktd_block` for 6 actions in 14 lane loops instead of about 200: the factor
+    written out entry by entry (one lane loop of straight-line code, its square roots and
+    divisions vectorised across the lanes), then one loop per sigma-point column, one for
+    yhat and P_yy, one per gain entry; every loop inside a lane loop has constant bounds and
+    masks instead of branches, so the compiler unrolls it and vectorises the lane loop.
+    The operations and their order are :func:`_ktd_block`'s (kernel.ktd_update's); a
+    difference of a - b - c for (a - b) - c or of a zero left out, exact, is all."""
+    n = TCDS_A
+    for ln in range(L):
+        scale = Z[K_SCALE, ln]
+        ok = True
+        s = scale * Z[K_P + 0, ln]
+        ok = ok & (s > 0.0)
+        l00 = _sqrt(s)  # NaN where s < 0: that lane's update is dropped
+        Z[K_L + 0, ln] = l00
+        l10 = (scale * Z[K_P + 1, ln]) / l00
+        Z[K_L + 1, ln] = l10
+        l20 = (scale * Z[K_P + 3, ln]) / l00
+        Z[K_L + 3, ln] = l20
+        l30 = (scale * Z[K_P + 6, ln]) / l00
+        Z[K_L + 6, ln] = l30
+        l40 = (scale * Z[K_P + 10, ln]) / l00
+        Z[K_L + 10, ln] = l40
+        l50 = (scale * Z[K_P + 15, ln]) / l00
+        Z[K_L + 15, ln] = l50
+        s = scale * Z[K_P + 2, ln] - l10 * l10
+        ok = ok & (s > 0.0)
+        l11 = _sqrt(s)
+        Z[K_L + 2, ln] = l11
+        l21 = (scale * Z[K_P + 4, ln] - l20 * l10) / l11
+        Z[K_L + 4, ln] = l21
+        l31 = (scale * Z[K_P + 7, ln] - l30 * l10) / l11
+        Z[K_L + 7, ln] = l31
+        l41 = (scale * Z[K_P + 11, ln] - l40 * l10) / l11
+        Z[K_L + 11, ln] = l41
+        l51 = (scale * Z[K_P + 16, ln] - l50 * l10) / l11
+        Z[K_L + 16, ln] = l51
+        s = scale * Z[K_P + 5, ln] - l20 * l20 - l21 * l21
+        ok = ok & (s > 0.0)
+        l22 = _sqrt(s)
+        Z[K_L + 5, ln] = l22
+        l32 = (scale * Z[K_P + 8, ln] - l30 * l20 - l31 * l21) / l22
+        Z[K_L + 8, ln] = l32
+        l42 = (scale * Z[K_P + 12, ln] - l40 * l20 - l41 * l21) / l22
+        Z[K_L + 12, ln] = l42
+        l52 = (scale * Z[K_P + 17, ln] - l50 * l20 - l51 * l21) / l22
+        Z[K_L + 17, ln] = l52
+        s = scale * Z[K_P + 9, ln] - l30 * l30 - l31 * l31 - l32 * l32
+        ok = ok & (s > 0.0)
+        l33 = _sqrt(s)
+        Z[K_L + 9, ln] = l33
+        l43 = (scale * Z[K_P + 13, ln] - l40 * l30 - l41 * l31 - l42 * l32) / l33
+        Z[K_L + 13, ln] = l43
+        l53 = (scale * Z[K_P + 18, ln] - l50 * l30 - l51 * l31 - l52 * l32) / l33
+        Z[K_L + 18, ln] = l53
+        s = scale * Z[K_P + 14, ln] - l40 * l40 - l41 * l41 - l42 * l42 - l43 * l43
+        ok = ok & (s > 0.0)
+        l44 = _sqrt(s)
+        Z[K_L + 14, ln] = l44
+        l54 = (scale * Z[K_P + 19, ln] - l50 * l40 - l51 * l41 - l52 * l42 - l53 * l43) / l44
+        Z[K_L + 19, ln] = l54
+        s = scale * Z[K_P + 20, ln] - l50 * l50 - l51 * l51 - l52 * l52 - l53 * l53 - l54 * l54
+        ok = ok & (s > 0.0)
+        l55 = _sqrt(s)
+        Z[K_L + 20, ln] = l55
+        Z[K_OK, ln] = 1.0 if ok else 0.0
+        a = Z[R_A, ln]
+        xa = 0.0
+        xmax = -np.inf
+        for i in range(n):
+            v = Z[K_V + i, ln]
+            xa = v if a == i else xa
+            xmax = v if v > xmax else xmax
+        Z[K_XA, ln] = xa
+        Z[K_Y, ln] = xa - Z[R_GAMMA, ln] * xmax
+    for c in range(n):  # the points v +- L[:, c] (L[i, c] = 0 above the diagonal)
+        for ln in range(L):
+            a = Z[R_A, ln]
+            mp = -np.inf
+            mm = -np.inf
+            la = 0.0
+            for i in range(n):
+                v = Z[K_V + i, ln]
+                lv = Z[K_L + _tri(i, c), ln] if i >= c else 0.0
+                la = lv if a == i else la
+                xp = v + lv
+                xm = v - lv if i >= c else v
+                mp = xp if xp > mp else mp
+                mm = xm if xm > mm else mm
+            xa = Z[K_XA, ln]
+            g = Z[R_GAMMA, ln]
+            Z[K_Y + 1 + c, ln] = (xa + la) - g * mp
+            Z[K_Y + 1 + c + n, ln] = (xa - la) - g * mm
+    for ln in range(L):
+        w0 = Z[K_W0, ln]
+        wj = Z[K_WJ, ln]
+        y0 = Z[K_Y, ln]
+        yhat = w0 * y0
+        for j in range(1, 2 * n + 1):
+            yhat += wj * Z[K_Y + j, ln]
+        d = y0 - yhat
+        pyy = Z[K_VAR_OBS, ln] + w0 * (d * d)
+        for j in range(1, 2 * n + 1):
+            d = Z[K_Y + j, ln] - yhat
+            pyy += wj * (d * d)
+            Z[K_Y + j, ln] = d
+        Z[K_PYY, ln] = pyy
+        Z[K_INNOV, ln] = Z[R_R, ln] - yhat
+    for i in range(n):  # K = P_vy / P_yy, v <- v + K (r - yhat)
+        for ln in range(L):
+            wj = Z[K_WJ, ln]
+            sk = 0.0
+            for c in range(n):
+                li = Z[K_L + _tri(i, c), ln] if c <= i else 0.0
+                sk += wj * li * Z[K_Y + 1 + c, ln] - wj * li * Z[K_Y + 1 + c + n, ln]
+            kk = sk / Z[K_PYY, ln]
+            Z[K_K + i, ln] = kk
+            v = Z[K_V + i, ln]
+            vn = v + kk * Z[K_INNOV, ln]
+            Z[K_V + i, ln] = vn if Z[K_OK, ln] != 0.0 else v
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy")
@@ -370,7 +518,10 @@ def simulate_lockstep_ktd(params, run_ids, seed, opts, tv, a_star, mu_star, s_id
                     Z[R_SUME, ln] += e_new
                     Z[R_SUMR, ln] += r
                 # -- 3. KTD-Q --
-                _ktd_block(Z, L, A)
+                if A == TCDS_A:
+                    _ktd_lanes6(Z, L)
+                else:
+                    _ktd_block(Z, L, A)
                 # -- 5, 6. critic and actor (s' = s: the decision's V and ACT serve) --
                 for ln in range(L):
                     Z[R_ACTA, ln] = 0.0
