@@ -126,10 +126,13 @@ def test_kalman_lockstep_independent_of_lanes_and_threads():
         _direct("kalman-ql", 3, 17)
 
 
-def test_kalman_lockstep_other_shapes():
-    # 4 actions and 3 non-zero features: the general loops (not the TCDS shape).
-    task = TaskConfig(blocks=2, block_length=150, n_actions=4, schedule=((2, 10.0), (4, -30.0)),
-                      cube_yaws=(-45.0, -15.0, 15.0, 45.0))
+@pytest.mark.parametrize("n_actions", [4, 6])
+def test_kalman_lockstep_other_shapes(n_actions):
+    # 3 non-zero features: the general decision loops; with 4 actions the general KTD-Q
+    # loops too (the TCDS shape, 6 actions and 2 features, has its own).
+    yaws = tuple(np.linspace(-45.0, 45.0, n_actions))
+    task = TaskConfig(blocks=2, block_length=150, n_actions=n_actions,
+                      schedule=((2, 10.0), (4, -30.0)), cube_yaws=yaws)
     agent = AgentOptions(features=(0.5, 1.0, 0.0, 2.0, 0.0))
     for model in KALMAN:
         p = preset_params(model, "tcds-best")

@@ -10,9 +10,11 @@ its own), and the update is a few loops over the lanes without branches, which t
 compiler turns into vector instructions: the square roots and divisions of 16
 factorisations at once, each lane's chain independent of its neighbours'. For the TCDS
 shape (6 actions) the factor is written out entry by entry and the update is 14 lane loops
-(:func:`_ktd_lanes6`); other action counts take one lane loop per operation
-(:func:`_ktd_block`, about 200 of them for 6 actions: 1.9x slower a step, measured on
-kalman-ql). The square root is llvm.sqrt (:func:`_sqrt`): numba's math.sqrt calls libm,
+(:func:`_ktd_lanes6`), and with 2 features the decision's outputs, covariance update and
+softmax are one more (:func:`_decide6`); other shapes take one lane loop per operation
+(:func:`_ktd_block`, about 200 of them for 6 actions; measured on kalman-ql, R = 1000, 2
+threads: 8.6e6 agent-steps/s that way, 1.56e7 with :func:`_ktd_lanes6`, 1.66e7 with
+:func:`_decide6` as well). The square root is llvm.sqrt (:func:`_sqrt`): numba's math.sqrt calls libm,
 whose errno branch kept every loop holding one scalar.
 
 Each lane computes exactly the scalar path's operations in the scalar path's order (the
@@ -438,6 +440,42 @@ def _grow_block(Z, L, A, learned):
                     Z[pr, ln] = Z[pr, ln] * Z[K_GROW, ln]
 
 
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _decide6(Z, L, f0, f1, bonus_values):
+    """The decision's outputs ACT and V (2 features f0, f1), the covariance update and the
+    prediction step (:func:`_grow_block`) and the softmax's weights and total, for 6 actions
+    in one lane loop (the loops inside have constant bounds), in the general path's order."""
+    n = TCDS_A
+    for ln in range(L):
+        Z[R_V, ln] = (0.0 + f0 * Z[R_WV, ln]) + f1 * Z[R_WV + 1, ln]
+        for j in range(n):
+            wr = R_WA + j * MAX_F
+            Z[R_ACT + j, ln] = (0.0 + f0 * Z[wr, ln]) + f1 * Z[wr + 1, ln]
+        ok = Z[K_OK, ln] != 0.0  # 0 before the first step: P is only inflated
+        grow = Z[K_GROW, ln]
+        pyy = Z[K_PYY, ln]
+        for i in range(n):
+            ki = Z[K_K + i, ln]
+            for c in range(i + 1):
+                pr = K_P + _tri(i, c)
+                p = Z[pr, ln]
+                pn = p - ki * Z[K_K + c, ln] * pyy
+                p = pn if ok else p
+                Z[pr, ln] = p * grow
+        beta = Z[R_BETA_FIX, ln]
+        bonus = Z[R_BONUS, ln]
+        Z[R_BETA, ln] = beta
+        total = 0.0
+        for j in range(n):
+            p_jj = Z[K_P + _tri(j, j), ln]
+            vb = Z[K_V + j, ln] + bonus * p_jj
+            val = vb if bonus_values else p_jj
+            x = vexp(min(beta * val, LOGIT_CAP))  # Eq. 3: no shift
+            Z[R_WGT + j, ln] = x
+            total += x
+        Z[R_TOTAL, ln] = total
+
+
 @numba.njit(cache=True, parallel=True, error_model="numpy")
 def simulate_lockstep_ktd(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s_val,
                           n_actions, sigma2q_init, out_e, out_r, trace, lanes):
@@ -465,6 +503,9 @@ def simulate_lockstep_ktd(params, run_ids, seed, opts, tv, a_star, mu_star, s_id
     e0 = tv[T_E0]
     bonus_values = opts[O_VALUES] == V_KALMAN_BONUS  # else kalman-uncertainty: diag(P) alone
     cacla = opts[O_CACLA] != 0
+    tcds = A == TCDS_A and F == 2  # _decide6
+    f0 = s_val[0]
+    f1 = s_val[1] if F > 1 else 0.0
     record = trace.shape[2] == T + 1
     n_blocks = (R + L - 1) // L
     for b in numba.prange(n_blocks):
@@ -553,36 +594,39 @@ def simulate_lockstep_ktd(params, run_ids, seed, opts, tv, a_star, mu_star, s_id
                             wa_new = wa + Z[R_STEPA, ln] * f
                             Z[wr, ln] = wa_new if Z[R_A, ln] == fj else wa
             # -- 7. decide: outputs, the KTD prediction step, softmax --
-            for j in range(A):
-                ar = R_ACT + j
+            if tcds:
+                _decide6(Z, L, f0, f1, bonus_values)
+            else:
+                for j in range(A):
+                    ar = R_ACT + j
+                    for ln in range(L):
+                        Z[ar, ln] = 0.0
+                    for k in range(F):
+                        f = s_val[k]
+                        wr = R_WA + j * MAX_F + k
+                        for ln in range(L):
+                            Z[ar, ln] += f * Z[wr, ln]
                 for ln in range(L):
-                    Z[ar, ln] = 0.0
+                    Z[R_V, ln] = 0.0
                 for k in range(F):
                     f = s_val[k]
-                    wr = R_WA + j * MAX_F + k
                     for ln in range(L):
-                        Z[ar, ln] += f * Z[wr, ln]
-            for ln in range(L):
-                Z[R_V, ln] = 0.0
-            for k in range(F):
-                f = s_val[k]
+                        Z[R_V, ln] += f * Z[R_WV + k, ln]
+                _grow_block(Z, L, A, t >= 0)
                 for ln in range(L):
-                    Z[R_V, ln] += f * Z[R_WV + k, ln]
-            _grow_block(Z, L, A, t >= 0)
-            for ln in range(L):
-                Z[R_BETA, ln] = Z[R_BETA_FIX, ln]
-                Z[R_TOTAL, ln] = 0.0
-            for j in range(A):
-                vr = K_V + j
-                pr = K_P + _tri(j, j)
-                wr = R_WGT + j
-                for ln in range(L):
-                    p_jj = Z[pr, ln]
-                    vb = Z[vr, ln] + Z[R_BONUS, ln] * p_jj
-                    val = vb if bonus_values else p_jj
-                    x = vexp(min(Z[R_BETA, ln] * val, LOGIT_CAP))  # Eq. 3: no shift
-                    Z[wr, ln] = x
-                    Z[R_TOTAL, ln] += x
+                    Z[R_BETA, ln] = Z[R_BETA_FIX, ln]
+                    Z[R_TOTAL, ln] = 0.0
+                for j in range(A):
+                    vr = K_V + j
+                    pr = K_P + _tri(j, j)
+                    wr = R_WGT + j
+                    for ln in range(L):
+                        p_jj = Z[pr, ln]
+                        vb = Z[vr, ln] + Z[R_BONUS, ln] * p_jj
+                        val = vb if bonus_values else p_jj
+                        x = vexp(min(Z[R_BETA, ln] * val, LOGIT_CAP))  # Eq. 3: no shift
+                        Z[wr, ln] = x
+                        Z[R_TOTAL, ln] += x
             n_bad = 0
             for ln in range(L):
                 tot = Z[R_TOTAL, ln]
