@@ -14,8 +14,8 @@ shape (6 actions) the factor is written out entry by entry and the update is 14 
 softmax are one more (:func:`_decide6`); other shapes take one lane loop per operation
 (:func:`_ktd_block`, about 200 of them for 6 actions; measured on kalman-ql, R = 1000, 2
 threads: 8.6e6 agent-steps/s that way, 1.56e7 with :func:`_ktd_lanes6`, 1.66e7 with
-:func:`_decide6` as well). The square root is llvm.sqrt (:func:`_sqrt`): numba's math.sqrt calls libm,
-whose errno branch kept every loop holding one scalar.
+:func:`_decide6` as well). The square root is llvm.sqrt (:func:`_sqrt`): numba's
+math.sqrt calls libm, whose errno branch kept every loop holding one scalar.
 
 Each lane computes exactly the scalar path's operations in the scalar path's order (the
 factor's entries, the maxima scanned row by row with the same strict comparison, the sums
