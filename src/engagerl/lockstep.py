@@ -29,6 +29,19 @@ Covered: the softmax models without KTD-Q (fixed, sigma2q, hybrid, meta, meta-2)
 grid, with the task's engagement reward, up to MAX_A actions and MAX_F non-zero features;
 the Kalman models (kalman-ql, kalman-uncertainty) on the same tasks by
 :mod:`engagerl.lockstep_ktd`, on the same rows; everything else runs on the scalar path.
+
+float32 (``precision="float32"``, opt-in; the softmax models, not the Kalman ones): the
+same loop body, compiled a second time with every lane quantity a float32 (the body takes
+the dtype as an argument and sends every literal and constant through it; the helpers that
+differ, :func:`vexp32` and the float32 grid draw, reward, width and uniform, are picked by
+the type of their arguments with ``numba.extending.overload``, and with float64 arguments
+are the float64 functions, so the float64 path is the same code and gives the same bits).
+The uniforms come from the same SplitMix64 streams, the top 24 bits of each draw times
+2^-24; the softmax subtracts the largest capped logit (float32's exp overflows past 88.7),
+which gives float64's probabilities; a run's sums of engagement and reward are float64.
+The runs are the float64 runs until float32 rounding moves a draw across a boundary, and
+the statistics agree with float64's within sampling error (docs/sweeps.md#float32,
+tests/test_float32.py).
 """
 
 from __future__ import annotations
@@ -716,8 +729,13 @@ def _block_loop(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s_val, 
                     r = _reward(e_new, e, lam, e_min, e_max)
                     Z[R_R, ln] = r
                     Z[R_E, ln] = e_new
-                    acc[R_SUME, ln] += e_new
-                    acc[R_SUMR, ln] += r
+                    if not shift:  # float64: the sums in Z's rows, in this loop
+                        acc[R_SUME, ln] += e_new
+                        acc[R_SUMR, ln] += r
+                if shift:  # float32: the float64 sums in a loop of their own (vectorised)
+                    for ln in range(L):
+                        acc[R_SUME, ln] += Z[R_E, ln]
+                        acc[R_SUMR, ln] += Z[R_R, ln]
                 # -- phase 2: meta-learning (Eq. 7) --
                 if need_m1 or need_m2:
                     for ln in range(L):

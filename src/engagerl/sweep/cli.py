@@ -37,6 +37,10 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
                    help="override [sweep] runs (a different sweep: its own directory)")
     p.add_argument("--seed", type=int, default=None, metavar="S",
                    help="override [sweep] seed (a different sweep: its own directory)")
+    p.add_argument("--precision", default=None, choices=("float64", "float32"),
+                   help="the engine's arithmetic (default: the file's precision, else float64); "
+                        "float32 is faster, runs on the lockstep path only and gives other "
+                        "runs (a different sweep: its own directory); see docs/sweeps.md")
     p.add_argument("--max-chunks", type=int, default=None, metavar="K",
                    help="stop after K new chunks (resume later with the same command)")
     p.add_argument("--dry-run", action="store_true",
@@ -76,6 +80,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 def _default_out(name: str, args: argparse.Namespace) -> Path:
     suffix = "".join(f"-{tag}{v}" for tag, v in (("s", args.samples), ("r", args.runs),
                                                    ("seed", args.seed)) if v is not None)
+    if args.precision == "float32":
+        suffix += "-f32"
     return Path("sweep-results") / f"{name}{suffix}"
 
 
@@ -90,7 +96,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if not args.sweep:
         raise UsageError("a sweep file is required (or --list to see the shipped ones)")
     spec = with_overrides(load_spec(args.sweep), samples=args.samples, runs=args.runs,
-                          seed=args.seed)
+                          seed=args.seed, precision=args.precision)
     if args.chunk_size is not None and args.chunk_size < 1:
         raise UsageError(f"--chunk-size={args.chunk_size} must be >= 1")
     if args.max_chunks is not None and args.max_chunks < 0:

@@ -71,7 +71,7 @@ def run_unit(unit: WorkUnit, threads: int = 1) -> UnitResult:
         # backend="auto": the vectorised lockstep path where it covers the model and task.
         return simulate(unit.model, unit.run_params(), runs=unit.n_settings * unit.runs,
                         seed=unit.seed, task=unit.task, run_ids=unit.run_ids(),
-                        agent=unit.agent, backend="auto")
+                        agent=unit.agent, backend="auto", precision=unit.precision)
 
     if _SERIALISE:
         with _ENGINE_LOCK:

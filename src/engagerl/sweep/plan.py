@@ -48,6 +48,8 @@ class WorkUnit:
     agent: AgentOptions
     digest: str
     """hash of the chunk's resolved settings and the sweep's identity"""
+    precision: str = "float64"
+    """the engine's arithmetic (engine.simulate's ``precision``)"""
 
     @property
     def n_settings(self) -> int:
@@ -210,7 +212,7 @@ class Plan:
         return WorkUnit(model=self.spec.model, params=dict(self._fixed), names=self.names,
                         values=values, start=start, stop=stop, runs=self.spec.runs,
                         seed=self.spec.seed, task=self.spec.task, agent=self._agent,
-                        digest=self.digest(start, stop, values))
+                        digest=self.digest(start, stop, values), precision=self.spec.precision)
 
 
 @lru_cache(maxsize=4)

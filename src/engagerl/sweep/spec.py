@@ -3,7 +3,7 @@
 A sweep file has up to six tables (every key is described in docs/sweeps.md)::
 
     [sweep]   model, seed, runs, name, description, base, chunk_size, store_runs, cacla,
-              sigma2q_init
+              sigma2q_init, precision
     [task]    task settings (any name of engagerl.task.task_setting_names())
     [params]  parameters held fixed (override the `base` preset)
     [grid]    parameters on a grid: a list of values or {start, stop, num, log}
@@ -31,7 +31,15 @@ import numpy as np
 from engagerl.engine import SIGMA2Q_INIT, AgentOptions
 from engagerl.errors import UsageError
 from engagerl.io import read_text
-from engagerl.models import MODELS, PARAM_NAMES, PRESETS, check_params, get_model, preset_params
+from engagerl.models import (
+    MODELS,
+    PARAM_NAMES,
+    PRESETS,
+    SEL_SOFTMAX,
+    check_params,
+    get_model,
+    preset_params,
+)
 from engagerl.task import TaskConfig, task_setting_names
 
 if sys.version_info >= (3, 11):
@@ -41,7 +49,9 @@ else:  # pragma: no cover - exercised only on Python 3.10
 
 SECTIONS = ("sweep", "task", "params", "grid", "list", "random")
 SWEEP_KEYS = ("model", "seed", "runs", "name", "description", "base", "chunk_size",
-              "store_runs", "cacla", "sigma2q_init")
+              "store_runs", "cacla", "sigma2q_init", "precision")
+PRECISIONS = ("float64", "float32")
+"""values of [sweep] precision (engine.simulate's ``precision``)"""
 GRID_TABLE_KEYS = ("start", "stop", "num", "log")
 RANGE_TABLE_KEYS = ("low", "high", "log")
 MAX_GRID_POINTS = 10_000_000
@@ -98,6 +108,8 @@ class SweepSpec:
     cacla: bool = False
     sigma2q_init: float = SIGMA2Q_INIT
     """initial running variance of the TD errors (engine.AgentOptions.sigma2q_init)"""
+    precision: str = "float64"
+    """the engine's arithmetic (float32: the lockstep path only, opt-in; docs/sweeps.md)"""
     source: str | None = field(default=None, compare=False)
 
     # -- derived --------------------------------------------------------------------------
@@ -148,10 +160,13 @@ class SweepSpec:
         return _jsonable(asdict(self.agent_options()))
 
     def resolved(self) -> dict[str, Any]:
-        """Everything that determines the results, as plain JSON data."""
+        """Everything that determines the results, as plain JSON data (``precision`` only
+        where it is not float64, so that float64 sweeps keep the identity they had before
+        the key existed)."""
         task = asdict(self.task)
         task.pop("a_star")
         task.pop("mu_star")
+        extra = {} if self.precision == "float64" else {"precision": self.precision}
         return {
             "format": SPEC_FORMAT,
             "model": self.model,
@@ -170,6 +185,7 @@ class SweepSpec:
                                   for r in self.random]},
             "n_settings": self.n_settings,
             "swept": list(self.swept_names),
+            **extra,
         }
 
     def identity(self) -> str:
@@ -466,7 +482,13 @@ def parse_spec(data: Mapping[str, Any], *, source: str = "<sweep>", default_name
     if sigma2q_init < 0:
         raise ctx.fail("[sweep] sigma2q_init", f"{sigma2q_init} must be >= 0 (a variance)")
 
+    precision = ctx.string("[sweep] precision", sweep.get("precision", "float64"))
+    if precision not in PRECISIONS:
+        raise ctx.fail("[sweep] precision", f"{precision!r}; valid: {', '.join(PRECISIONS)}")
+
     task = _task(ctx, ctx.table("[task]", data.get("task", {})))
+    if precision != "float64":
+        _check_precision(model_name, task, cacla, sigma2q_init, f"{source}: [sweep] precision")
 
     params = preset_params(model_name, base)
     seen: dict[str, str] = {}
@@ -532,13 +554,35 @@ def parse_spec(data: Mapping[str, Any], *, source: str = "<sweep>", default_name
                      grid=tuple(grid), listed=tuple(listed), random=tuple(ranges),
                      samples=samples, name=name, description=description, base=base,
                      chunk_size=chunk_size, store_runs=store_runs, cacla=cacla,
-                     sigma2q_init=sigma2q_init, source=source)
+                     sigma2q_init=sigma2q_init, precision=precision, source=source)
+
+
+def _check_precision(model: str, task: TaskConfig, cacla: bool, sigma2q_init: float,
+                     where: str) -> None:
+    """float32 runs on the lockstep path only: refuse it for what that path does not cover."""
+    from engagerl import kernel, lockstep
+    from engagerl.engine import option_vector, sparse_features
+
+    agent = AgentOptions(cacla=cacla, sigma2q_init=sigma2q_init)
+    opts = option_vector(get_model(model), task, agent)
+    softmax = opts[kernel.O_SELECT] == SEL_SOFTMAX and not opts[kernel.O_KALMAN]
+    if not (softmax and lockstep.supports(opts, task.n_actions,
+                                          len(sparse_features(agent.features)[0]))):
+        raise UsageError(f"{where}: float32 runs on the lockstep path only, which does not "
+                         f"cover {model} on this task; use precision float64")
 
 
 def with_overrides(spec: SweepSpec, *, samples: int | None = None, runs: int | None = None,
-                   seed: int | None = None) -> SweepSpec:
+                   seed: int | None = None, precision: str | None = None) -> SweepSpec:
     """A copy with the command line's overrides (each changes the sweep's identity)."""
     new: dict[str, Any] = {}
+    if precision is not None and precision != spec.precision:
+        if precision not in PRECISIONS:
+            raise UsageError(f"--precision={precision}; valid: {', '.join(PRECISIONS)}")
+        if precision != "float64":
+            _check_precision(spec.model, spec.task, spec.cacla, spec.sigma2q_init,
+                             "--precision")
+        new["precision"] = precision
     if samples is not None:
         if not spec.random:
             raise UsageError("--samples needs a sweep with [random] ranges")

@@ -193,7 +193,8 @@ def manifest_plan(manifest: dict[str, Any], where: str | Path = MANIFEST) -> Pla
                        for r in rnd["ranges"])
         spec = SweepSpec(model=str(sw["model"]), seed=int(sw["seed"]), runs=int(sw["runs"]),
                          params={}, task=TaskConfig(), grid=grid, listed=listed, random=ranges,
-                         samples=int(rnd["samples"]), store_runs=bool(sw["store_runs"]))
+                         samples=int(rnd["samples"]), store_runs=bool(sw["store_runs"]),
+                         precision=str(sw.get("precision", "float64")))
         swept = [str(x) for x in sw["swept"]]
         n_settings = int(sw["n_settings"])
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
@@ -271,6 +272,13 @@ class SweepStore:
             sweep = manifest.get("sweep")
             if manifest.get("identity") != plan.identity:
                 name = sweep.get("name", "?") if isinstance(sweep, dict) else "?"
+                had = (sweep.get("precision", "float64") if isinstance(sweep, dict)
+                       else plan.spec.precision)
+                if had != plan.spec.precision:
+                    raise UsageError(
+                        f"{str(self.dir)!r} holds the results of {name!r} in precision {had}, "
+                        f"not {plan.spec.precision}; resume it with --precision {had}, or use "
+                        "another --out directory")
                 raise UsageError(
                     f"{str(self.dir)!r} holds the results of a different sweep "
                     f"({name!r}, identity "

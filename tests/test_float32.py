@@ -1,0 +1,319 @@
+"""The lockstep path's opt-in float32 precision: its exponential, its types, its
+independence of lanes, threads, batch and chunk, its statistics against float64, and the
+errors of asking for it where it does not run."""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numba
+import numpy as np
+import pytest
+
+from _sweep_util import SMALL, reference, results, spec_of
+from engagerl import kernel, lockstep
+from engagerl.cli import main
+from engagerl.engine import AgentOptions, option_vector, simulate, sparse_features
+from engagerl.errors import UsageError
+from engagerl.models import get_model, param_matrix, preset_params
+from engagerl.rng import to_unit
+from engagerl.sweep import Plan, run_sweep
+from engagerl.sweep.spec import with_overrides
+from engagerl.task import TaskConfig, reward
+
+SHORT = TaskConfig(blocks=3, block_length=120)
+WIDE = TaskConfig(blocks=2, block_length=80, n_actions=8, schedule=((8, 10.0), (2, -30.0)),
+                  cube_yaws=tuple(np.linspace(-60.0, 60.0, 8)))
+F32 = np.float32
+
+
+@numba.njit(cache=True)
+def _vexp32_all(x):
+    out = np.empty_like(x)
+    for i in range(x.size):
+        out[i] = lockstep.vexp32(x[i])
+    return out
+
+
+def test_vexp32_within_one_ulp_of_exp():
+    xs = np.concatenate([np.linspace(-110.0, 95.0, 200001), np.linspace(-1.0, 1.0, 20001),
+                         [0.0, -0.0, 1e-30, -1e-30, 88.72, -87.33, -87.34, -103.2, -103.9]])
+    xs = xs.astype(F32)
+    got = _vexp32_all(xs)
+    assert got.dtype == F32
+    ref = np.exp(xs.astype(np.float64))  # float64 exp: the exact value to float32's scale
+    tiny = float(np.finfo(F32).tiny)
+    big = float(np.finfo(F32).max)
+    normal = (ref >= tiny) & (ref <= big)
+    ulp = np.spacing(ref[normal].astype(F32)).astype(np.float64)
+    assert np.max(np.abs(got[normal] - ref[normal]) / ulp) <= 1.0
+    sub = ref < tiny  # subnormal results: within one subnormal step (2^-149)
+    assert np.max(np.abs(got[sub] - ref[sub])) <= 2.0 ** -149
+    assert np.all(got[ref > big] == np.inf)
+
+
+def test_vexp32_edges():
+    got = _vexp32_all(np.array([88.8, 200.0, np.inf, -np.inf, -104.0, -1e30, np.nan, 0.0], F32))
+    assert list(got[:4]) == [np.inf, np.inf, np.inf, 0.0]
+    assert got[4] == 0.0 and got[5] == 0.0
+    assert math.isnan(got[6])
+    assert got[7] == 1.0
+
+
+@numba.njit(cache=True)
+def _helpers(x, y, z):
+    return (lockstep._fexp(x), lockstep._sigmoid_width(y, x), lockstep._reward(x, y, y, x, y),
+            lockstep._unit(np.float32, z), lockstep._unit(np.float64, z))
+
+
+@numba.njit(cache=True)
+def _helpers64(x, y, z):
+    return (lockstep._fexp(x), lockstep._sigmoid_width(y, x), lockstep._reward(x, y, y, x, y))
+
+
+def test_helpers_are_chosen_by_type():
+    z = np.uint64(0xFEDCBA9876543210)
+    r32 = _helpers(F32(-0.3), F32(2.0), z)
+    (sig,) = _helpers.nopython_signatures
+    assert [str(t) for t in sig.return_type] == ["float32"] * 4 + ["float64"]
+    assert r32[0] == lockstep.vexp32(F32(-0.3))
+    assert abs(r32[1] - 2.0 / (1.0 + 19.0 * math.exp(-0.3))) < 1e-6
+    assert abs(r32[2] - reward(-0.3, 2.0, 2.0, -0.3, 2.0)) < 1e-5
+    # The float32 uniform: the top 24 bits, exactly; the float64 one rng.to_unit's.
+    assert r32[3] == (int(z) >> 40) / 2.0 ** 24
+    assert r32[4] == to_unit(z)
+    assert _unit32_max() == 1.0 - 2.0 ** -24
+    # With float64 arguments each is the float64 function, to the bit.
+    r64 = _helpers64(-0.3, 2.0, z)
+    assert r64 == (lockstep.vexp(-0.3), lockstep.vsigmoid_width(2.0, -0.3),
+                   reward(-0.3, 2.0, 2.0, -0.3, 2.0))
+
+
+@numba.njit(cache=True)
+def _unit32_max_jit():
+    return lockstep._unit(np.float32, np.uint64(0xFFFFFFFFFFFFFFFF))
+
+
+def _unit32_max():
+    return float(_unit32_max_jit())
+
+
+def _direct(model, runs, lanes, precision, run_ids=None, task=SHORT, agent=None):
+    agent = agent or AgentOptions()
+    opts = option_vector(get_model(model), task, agent)
+    pm = param_matrix(preset_params(model, "tcds-best"), runs)
+    ids = np.arange(runs, dtype=np.uint64) if run_ids is None else run_ids
+    a_star, mu_star = task.schedule_arrays()
+    s_idx, s_val = sparse_features(agent.features)
+    out_e = np.empty(runs)
+    out_r = np.empty(runs)
+    lockstep.simulate_lockstep(pm, ids, np.uint64(3), opts, task.vector(), a_star, mu_star,
+                               s_idx, s_val, task.n_actions, 1.0, out_e, out_r,
+                               np.empty((kernel.N_TRACE, 0, 0)), lanes, precision)
+    return out_e, out_r
+
+
+@pytest.mark.parametrize("model", ["meta", "fixed", "hybrid", "sigma2q", "meta-2"])
+def test_float32_independent_of_lanes_threads_and_batch(model):
+    ref = _direct(model, 45, 16, "float32")
+    f64 = _direct(model, 45, 16, "float64")
+    assert not np.array_equal(ref[0], f64[0])  # float32 is its own arithmetic
+    for lanes in (1, 3, 8, 13):
+        got = _direct(model, 45, lanes, "float32")
+        np.testing.assert_array_equal(got[0], ref[0], err_msg=f"lanes={lanes}")
+        np.testing.assert_array_equal(got[1], ref[1], err_msg=f"lanes={lanes}")
+    before = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one = _direct(model, 45, 16, "float32")
+    finally:
+        numba.set_num_threads(before)
+    np.testing.assert_array_equal(one[0], ref[0])
+    # A run alone (its id), and a chunk of the batch (ids 20..29), give their numbers in it.
+    alone = _direct(model, 1, 16, "float32", run_ids=np.array([17], dtype=np.uint64))
+    assert alone[0][0] == ref[0][17] and alone[1][0] == ref[1][17]
+    chunk = _direct(model, 10, 16, "float32", run_ids=np.arange(20, 30, dtype=np.uint64))
+    np.testing.assert_array_equal(chunk[0], ref[0][20:30])
+
+
+def test_float32_other_shapes_and_cacla_independent_of_lanes():
+    agent = AgentOptions(cacla=True, features=(1.0, 0.5, 0.0, 2.0, 1.0))
+    ref = _direct("hybrid", 21, 16, "float32", task=WIDE, agent=agent)
+    got = _direct("hybrid", 21, 5, "float32", task=WIDE, agent=agent)
+    np.testing.assert_array_equal(got[0], ref[0])
+    # Runs follow their float64 runs until a draw falls the other way, then go their own way.
+    f64 = _direct("hybrid", 21, 16, "float64", task=WIDE, agent=agent)
+    assert np.median(np.abs(ref[0] - f64[0])) < 1e-3
+
+
+def test_simulate_float32_slices_and_traces():
+    # simulate's slices (SLICE_STEPS) and trace=True change nothing in a float32 run.
+    import engagerl.engine as engine
+
+    p = preset_params("meta", "tcds-best")
+    a = simulate("meta", p, runs=40, seed=9, task=SHORT, precision="float32", trace=True)
+    old = engine.SLICE_STEPS
+    try:
+        engine.SLICE_STEPS = 7 * SHORT.steps  # slices of 7 runs
+        b = simulate("meta", p, runs=40, seed=9, task=SHORT, precision="float32")
+    finally:
+        engine.SLICE_STEPS = old
+    np.testing.assert_array_equal(a.mean_engagement, b.mean_engagement)
+    assert a.mean_engagement.dtype == np.float64 and a.trace is not None
+    # The traced quantities are float32 numbers (stored in float64 arrays).
+    for name in ("engagement", "param", "beta", "sigma"):
+        v = a.trace[name]
+        np.testing.assert_array_equal(v, v.astype(F32).astype(np.float64), err_msg=name)
+
+
+def test_float32_usage_errors():
+    with pytest.raises(UsageError, match=r"precision='float16'; valid: float64, float32"):
+        simulate("meta", {}, runs=2, task=SHORT, precision="float16")
+    with pytest.raises(UsageError, match="use backend='lockstep' or 'auto'"):
+        simulate("meta", {}, runs=2, task=SHORT, backend="scalar", precision="float32")
+    for model in ("eps-greedy", "kalman-ql"):
+        with pytest.raises(UsageError, match=f"does not cover {model} on this task; use "
+                                             "precision='float64'"):
+            simulate(model, {}, runs=2, task=SHORT, precision="float32")
+    with pytest.raises(UsageError, match="does not cover meta on this task"):
+        simulate("meta", {}, runs=2, task=TaskConfig(sampling="continuous"),
+                 precision="float32")
+    with pytest.raises(ValueError, match="precision must be one of"):
+        _direct("meta", 2, 16, "float16")
+
+
+# -- statistics: float32 against float64 on common seeds ---------------------------------
+STAT_MODELS = ("meta", "fixed", "hybrid")
+
+
+def _paired(model: str, runs: int) -> tuple[float, float]:
+    """Mean engagement difference float32 - float64 over `runs` runs on the same seeds, and
+    its standard error (from the paired differences)."""
+    p = preset_params(model, "tcds-best")
+    a = simulate(model, p, runs=runs, seed=2024, precision="float64").mean_engagement
+    b = simulate(model, p, runs=runs, seed=2024, precision="float32").mean_engagement
+    d = b - a
+    return float(d.mean()), float(d.std(ddof=1) / math.sqrt(runs))
+
+
+@pytest.mark.parametrize("model", STAT_MODELS)
+def test_float32_mean_engagement_within_sampling_error(model):
+    # 10^4 runs: the paired difference's mean within 4 of its standard errors (the two
+    # precisions share seeds, so most runs take the same decisions for a while and the
+    # differences are small: SE about 1e-4, against 2e-3 for unpaired means).
+    diff, se = _paired(model, 10_000)
+    assert abs(diff) <= 4.0 * se + 1e-6, (diff, se)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("model", STAT_MODELS)
+def test_float32_mean_engagement_within_002_over_1e5_runs(model):
+    # The issue's criterion: within 0.02 over 10^5 runs (and within 4 SE).
+    diff, se = _paired(model, 100_000)
+    assert abs(diff) <= 0.02
+    assert abs(diff) <= 4.0 * se + 1e-6, (diff, se)
+
+
+# -- the float32 body computes in float32 (the LLVM IR of its parallel loop) -------------
+_PROBE = r"""
+import numpy as np
+from engagerl import kernel, lockstep
+from engagerl.engine import AgentOptions, option_vector, sparse_features
+from engagerl.models import get_model, param_matrix
+from engagerl.task import TaskConfig
+t = TaskConfig(blocks=2, block_length=20)
+agent = AgentOptions()
+a_star, mu_star = t.schedule_arrays()
+s_idx, s_val = sparse_features(agent.features)
+lockstep.simulate_lockstep(param_matrix({}, 4), np.arange(4, dtype=np.uint64), np.uint64(1),
+                           option_vector(get_model("meta"), t, agent), t.vector(), a_star,
+                           mu_star, s_idx, s_val, 6, 1.0, np.empty(4), np.empty(4),
+                           np.empty((kernel.N_TRACE, 0, 0)), 16, "float32")
+"""
+
+_VEC_OP = re.compile(r"= (fadd|fsub|fmul|fdiv|fcmp \w+)( \w+)* <(\d+) x (float|double)>|"
+                     r"@llvm\.(fma|minnum|maxnum)\.v(\d+)(f32|f64)\(")
+
+
+@pytest.mark.slow
+def test_float32_body_vector_code_is_float32(tmp_path: Path):
+    # Compiled afresh (its own cache directory) with the optimised IR dumped: the parallel
+    # loop's vector arithmetic is float32 but for the few float64 sums and the rare
+    # "every weight underflows" test. A float64 literal or exponential in a lane loop
+    # brings float64 vectors in (tested: vexp in the softmax adds over 80 of them).
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path), NUMBA_DUMP_OPTIMIZED="1")
+    out = subprocess.run([sys.executable, "-c", _PROBE], env=env, capture_output=True,
+                         text=True, check=True).stdout
+    start = out.index("OPTIMIZED DUMP __numba_parfor_gufunc")
+    ir = out[start:out.index("OPTIMIZED DUMP", start + 40)]
+    f32 = f64 = 0
+    for m in _VEC_OP.finditer(ir):
+        is64 = m.group(4) == "double" or m.group(7) == "f64"
+        f64 += is64
+        f32 += not is64
+    assert f32 > 1000, (f32, f64)
+    assert f64 <= F64_VECTOR_OPS, (f32, f64)
+
+
+F64_VECTOR_OPS = 60
+"""float64 vector operations allowed in the float32 loop: its float64 sums and the deep
+branch's float64 exponential (measured: see the test)."""
+
+
+# -- sweeps: [sweep] precision, --precision, the identity and resume ------------------------
+def test_sweep_precision_is_part_of_the_identity_and_refused_on_resume(tmp_path):
+    f64 = spec_of(SMALL)
+    assert f64.precision == "float64"
+    explicit = spec_of(SMALL.replace("runs = 3", 'runs = 3\nprecision = "float64"'))
+    assert explicit.identity() == f64.identity()  # float64 sweeps keep their identity
+    assert "precision" not in f64.resolved()
+    f32 = spec_of(SMALL.replace("runs = 3", 'runs = 3\nprecision = "float32"'))
+    assert f32.precision == "float32" and f32.identity() != f64.identity()
+    assert with_overrides(f64, precision="float32").identity() == f32.identity()
+    # A float32 sweep's numbers are the engine's float32 numbers for its runs.
+    out = tmp_path / "o"
+    run_sweep(f32, out, chunk_size=7, progress=False)
+    unit = Plan(f32).unit(0, f32.n_settings)
+    ref = simulate(f32.model, unit.run_params(), runs=f32.n_settings * f32.runs, seed=f32.seed,
+                   task=f32.task, run_ids=unit.run_ids(), agent=unit.agent, precision="float32")
+    got = np.stack(results(out)["engagement_runs"].to_numpy())
+    np.testing.assert_array_equal(got.ravel(), ref.mean_engagement)
+    assert not np.array_equal(got, reference(f64)[0])  # not the float64 sweep's numbers
+    # Resuming that directory in float64 is refused, naming the precision to use.
+    with pytest.raises(UsageError, match=r"in precision float32, not float64; resume it with "
+                                         r"--precision float32"):
+        run_sweep(f64, out, chunk_size=7, progress=False)
+    file = tmp_path / "small.toml"
+    file.write_text(SMALL)
+    assert main(["sweep", str(file), "--out", str(out), "--no-progress", "--workers", "1",
+                 "--precision", "float32"]) == 0  # resumes: nothing left to run
+    assert main(["sweep", str(file), "--out", str(out), "--no-progress", "--workers", "1"]) == 2
+
+
+def test_sweep_precision_errors():
+    with pytest.raises(UsageError, match=r"\[sweep\] precision.*'float16'; valid: float64, "
+                                         r"float32"):
+        spec_of(SMALL.replace("runs = 3", 'runs = 3\nprecision = "float16"'))
+    eps = """
+[sweep]
+model = "eps-greedy"
+runs = 2
+
+[task]
+block_length = 30
+blocks = 2
+
+[random]
+samples = 3
+eps0 = [0, 1]
+"""
+    with pytest.raises(UsageError, match="does not cover eps-greedy on this task; use "
+                                         "precision float64"):
+        spec_of(eps.replace("runs = 2", 'runs = 2\nprecision = "float32"'))
+    with pytest.raises(UsageError, match="--precision: float32 runs on the lockstep path only"):
+        with_overrides(spec_of(eps), precision="float32")
