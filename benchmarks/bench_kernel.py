@@ -6,7 +6,8 @@
 2. peak memory of a batch against the number of steps (each case in a fresh process):
    without a trace it must not grow with T;
 3. with --compare (default: meta at R = 1000, 10000, 100000, best of 2; about 3 minutes):
-   the two batched paths (scalar and lockstep, docs in engagerl.lockstep) and the JAX
+   the two batched paths (scalar and lockstep, docs in engagerl.lockstep; the lockstep
+   path also in its opt-in float32 precision, "lockstep f32") and the JAX
    reference of `meta` (benchmarks/jax_meta.py: vmap over runs, lax.scan over steps,
    float32 and float64, the runs split over one XLA CPU device per core), alternated in
    one process, with each path's mean engagement and the load average beside each row.
@@ -90,7 +91,7 @@ def compare_table(models: list[str], sizes: list[int], repeats: int, jax_ok: boo
     kernel's streams, so with the same seed its float64 runs are mostly the kernel's very
     runs (tests/test_bench_jax.py); the float32 runs share only the uniforms' top bits.
     """
-    from engagerl import lockstep
+    from engagerl import kernel, lockstep
     from engagerl.engine import (
         TCDS_FEATURES,
         AgentOptions,
@@ -102,8 +103,9 @@ def compare_table(models: list[str], sizes: list[int], repeats: int, jax_ok: boo
     from engagerl.task import TaskConfig
 
     task = TaskConfig()
-    head = (f"{'model':<12}{'R':>8}{'scalar':>11}{'lockstep':>11}{'JAX f32':>11}"
-            f"{'JAX f64':>11}   mean engagement (scalar / lockstep / JAX f32 / f64)   load")
+    head = (f"{'model':<12}{'R':>8}{'scalar':>11}{'lockstep':>11}{'lockstep f32':>14}"
+            f"{'JAX f32':>11}{'JAX f64':>11}   mean engagement (scalar / lockstep / lockstep "
+            f"f32 / JAX f32 / f64)   load")
     lines = [head, "-" * len(head)]
     print(head, flush=True)
     jaxes: dict[str, Any] = {}
@@ -121,11 +123,19 @@ def compare_table(models: list[str], sizes: list[int], repeats: int, jax_ok: boo
     for m in models:
         p = preset_params(m, best_preset(m))
         paths = ["scalar"]
-        if lockstep.supports(option_vector(get_model(m), task, AgentOptions()), task.n_actions,
-                             len(sparse_features(TCDS_FEATURES)[0])):
+        opts = option_vector(get_model(m), task, AgentOptions())
+        if lockstep.supports(opts, task.n_actions, len(sparse_features(TCDS_FEATURES)[0])):
             paths.append("lockstep")
+            if not opts[kernel.O_KALMAN]:  # float32: the softmax models' lockstep path
+                paths.append("lockstep f32")
+
+        def run(be: str, m: str = m, p: dict[str, float] = p, **kw: Any) -> Any:
+            if be == "lockstep f32":
+                return simulate(m, p, task=task, backend="lockstep", precision="float32", **kw)
+            return simulate(m, p, task=task, backend=be, **kw)
+
         for be in paths:
-            simulate(m, p, runs=20, task=task, backend=be)
+            run(be, runs=20)
         for R in sizes:
             best: dict[str, float] = {}
             means: dict[str, float] = {}
@@ -136,7 +146,7 @@ def compare_table(models: list[str], sizes: list[int], repeats: int, jax_ok: boo
                     fns[dt].compile(R)
             for rep in range(repeats):
                 for be in paths:
-                    res = simulate(m, p, runs=R, task=task, seed=1 + rep, backend=be)
+                    res = run(be, runs=R, seed=1 + rep)
                     best[be] = max(best.get(be, 0.0), res.agent_steps_per_second)
                     means[be] = float(res.mean_engagement.mean())
                 for dt, fn in fns.items():
@@ -146,13 +156,14 @@ def compare_table(models: list[str], sizes: list[int], repeats: int, jax_ok: boo
                     best[dt] = max(best.get(dt, 0.0), rate)
                     means[dt] = float(out.mean())
 
-            def cell(k: str, best: dict[str, float] = best) -> str:
-                return f"{best[k]:>11.3g}" if k in best else f"{'-':>11}"
+            def cell(k: str, best: dict[str, float] = best, w: int = 11) -> str:
+                return f"{best[k]:>{w}.3g}" if k in best else f"{'-':>{w}}"
 
-            eng = " / ".join(f"{means[k]:.3f}" for k in ("scalar", "lockstep", "float32",
-                                                         "float64") if k in means)
-            lines.append(f"{m:<12}{R:>8}{cell('scalar')}{cell('lockstep')}{cell('float32')}"
-                         f"{cell('float64')}   {eng:<51}{os.getloadavg()[0]:>5.1f}")
+            eng = " / ".join(f"{means[k]:.3f}" for k in ("scalar", "lockstep", "lockstep f32",
+                                                         "float32", "float64") if k in means)
+            lines.append(f"{m:<12}{R:>8}{cell('scalar')}{cell('lockstep')}"
+                         f"{cell('lockstep f32', w=14)}{cell('float32')}{cell('float64')}   "
+                         f"{eng:<66}{os.getloadavg()[0]:>5.1f}")
             print(lines[-1], flush=True)
     return "\n".join(lines)
 
