@@ -245,7 +245,8 @@ def test_float32_body_vector_code_is_float32(tmp_path: Path):
     # Compiled afresh (its own cache directory) with the optimised IR dumped: the parallel
     # loop's vector arithmetic is float32 but for the few float64 sums and the rare
     # "every weight underflows" test. A float64 literal or exponential in a lane loop
-    # brings float64 vectors in (tested: vexp in the softmax adds over 80 of them).
+    # brings float64 vectors in (measured: 1278 float32 and 45 float64 operations; with the
+    # float64 vexp for one action of the softmax, 107 float64 ones).
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path), NUMBA_DUMP_OPTIMIZED="1")
     out = subprocess.run([sys.executable, "-c", _PROBE], env=env, capture_output=True,
                          text=True, check=True).stdout
@@ -262,7 +263,7 @@ def test_float32_body_vector_code_is_float32(tmp_path: Path):
 
 F64_VECTOR_OPS = 60
 """float64 vector operations allowed in the float32 loop: its float64 sums and the deep
-branch's float64 exponential (measured: see the test)."""
+branch's float64 exponential (45 measured, see the test)."""
 
 
 # -- sweeps: [sweep] precision, --precision, the identity and resume ------------------------
