@@ -135,7 +135,8 @@ def test_backend_errors():
     with pytest.raises(UsageError, match="backend"):
         simulate("meta", {}, runs=2, task=SHORT, backend="gpu")
     with pytest.raises(UsageError, match="lockstep backend does not cover"):
-        simulate("eps-greedy", {}, runs=2, task=SHORT, backend="lockstep")
+        simulate("eps-greedy", {}, runs=2, backend="lockstep",
+                 task=TaskConfig(blocks=1, block_length=50, sampling="continuous"))
 
 
 def test_mode_record_and_legacy_wrapper_agree():

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
-from engagerl import kernel, lockstep, lockstep_ktd
+from engagerl import kernel, lockstep, lockstep_bandits, lockstep_ktd
 from engagerl.errors import UsageError
 from engagerl.limits import check_memory
 from engagerl.models import (
@@ -43,10 +43,12 @@ BACKENDS = ("auto", "scalar", "lockstep")
 """Batched paths of :func:`simulate`: ``scalar`` one run at a time
 (:func:`engagerl.kernel.run_agent`, every model); ``lockstep`` blocks of runs together
 (:mod:`engagerl.lockstep`, vectorised across runs; the models and tasks
-:func:`engagerl.lockstep.supports` accepts); ``auto`` (the default, and what sweeps use) the
-lockstep path where it applies, else the scalar one. The two agree to the last bits of the
-exponentials (the lockstep path's is within 2 ulp of libm's: README, "Kernel backends");
-``scalar`` is the path the exactness tests against the authors' logs replay through."""
+:func:`engagerl.lockstep.supports` accepts, and the bandit baselines by
+:mod:`engagerl.lockstep_bandits`, whose traces are the scalar path's bit for bit);
+``auto`` (the default, and what sweeps use) the lockstep path where it applies, else the
+scalar one. The two agree to the last bits of the exponentials (the lockstep path's is
+within 2 ulp of libm's: README, "Kernel backends"); ``scalar`` is the path the exactness
+tests against the authors' logs replay through."""
 
 
 def block_lanes(runs: int, threads: int) -> int:
@@ -192,15 +194,18 @@ def simulate(
     if precision not in lockstep.PRECISIONS:
         raise UsageError(f"precision={precision!r}; valid: {', '.join(lockstep.PRECISIONS)}")
     asked = backend
-    fits = lockstep.supports(opts, task.n_actions, len(s_idx))
+    bandits = lockstep_bandits.supports(opts, task.n_actions, len(s_idx))  # the baselines
+    fits = bandits or lockstep.supports(opts, task.n_actions, len(s_idx))
     if backend == "auto":
         backend = "lockstep" if fits else "scalar"
     if backend == "lockstep" and not fits:
         raise UsageError(f"the lockstep backend does not cover {m.name} on this task (see "
-                         f"engagerl.lockstep.supports); use backend='auto' or 'scalar'")
+                         f"engagerl.lockstep.supports, engagerl.lockstep_bandits.supports); "
+                         f"use backend='auto' or 'scalar'")
     batch = None
     if backend == "lockstep":
-        batch = (lockstep_ktd.simulate_lockstep_ktd if opts[kernel.O_KALMAN]
+        batch = (lockstep_bandits.simulate_bandits if bandits
+                 else lockstep_ktd.simulate_lockstep_ktd if opts[kernel.O_KALMAN]
                  else lockstep.simulate_lockstep)
     if precision != "float64":
         if asked == "scalar":
