@@ -95,7 +95,9 @@ from engagerl.kernel import (
     TR_R,
     TR_SIGMA,
     TR_THETA,
+    meta_learn,
     saturation_point,
+    td_errors,
 )
 from engagerl.models import (
     B_FIXED,
@@ -736,18 +738,14 @@ def _block_loop(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s_val, 
                     for ln in range(L):
                         acc[R_SUME, ln] += Z[R_E, ln]
                         acc[R_SUMR, ln] += Z[R_R, ln]
-                # -- phase 2: meta-learning (Eq. 7) --
+                # -- phase 2: meta-learn (Eq. 7), the scalar path's phase in each lane --
                 if need_m1 or need_m2:
                     for ln in range(L):
-                        Z[R_RSHORT, ln] += (Z[R_R, ln] - Z[R_RSHORT, ln]) / Z[R_TAU1, ln]
-                if need_m1:
-                    for ln in range(L):
-                        Z[R_RLONG, ln] += (Z[R_RSHORT, ln] - Z[R_RLONG, ln]) / Z[R_TAU2, ln]
-                        Z[R_M1, ln] += Z[R_MU, ln] * (Z[R_RSHORT, ln] - Z[R_RLONG, ln])
-                if need_m2:
-                    for ln in range(L):
-                        Z[R_RHAT, ln] += (Z[R_R, ln] - Z[R_RHAT, ln]) / Z[R_TAU2, ln]
-                        Z[R_M2, ln] += Z[R_MU, ln] * (Z[R_RSHORT, ln] - Z[R_RHAT, ln])
+                        (Z[R_RSHORT, ln], Z[R_RLONG, ln], Z[R_RHAT, ln], Z[R_M1, ln],
+                         Z[R_M2, ln]) = meta_learn(
+                            Z[R_R, ln], Z[R_RSHORT, ln], Z[R_RLONG, ln], Z[R_RHAT, ln],
+                            Z[R_M1, ln], Z[R_M2, ln], Z[R_TAU1, ln], Z[R_TAU2, ln], Z[R_MU, ln],
+                            need_m1, need_m2)
                 # -- phase 3: learn (s' = s: the decision's outputs serve) --
                 if tcds:  # one loop over the lanes, the actions written out
                     for ln in range(L):
@@ -782,8 +780,7 @@ def _block_loop(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s_val, 
                         r = Z[R_R, ln]
                         v = Z[R_V, ln]
                         gamma = Z[R_GAMMA, ln]
-                        dq = r + gamma * qmax - q_sa
-                        delta = r + gamma * v - v
+                        dq, delta = td_errors(r, gamma, qmax, q_sa, v, v)
                         err = Z[R_THETA, ln] - act_a
                         alpha_a = Z[R_ALPHA_A, ln]
                         s_pos = alpha_a * err
@@ -909,8 +906,8 @@ def _block_loop(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s_val, 
                         r = Z[R_R, ln]
                         v = Z[R_V, ln]
                         gamma = Z[R_GAMMA, ln]
-                        Z[R_DQ, ln] = r + gamma * Z[R_QMAX, ln] - Z[R_QSA, ln]
-                        delta = r + gamma * v - v
+                        dq, delta = td_errors(r, gamma, Z[R_QMAX, ln], Z[R_QSA, ln], v, v)
+                        Z[R_DQ, ln] = dq
                         Z[R_DELTA, ln] = delta
                         err = Z[R_THETA, ln] - Z[R_ACTA, ln]
                         alpha_a = Z[R_ALPHA_A, ln]
