@@ -28,7 +28,8 @@ random settings.
 Covered: the softmax models without KTD-Q (fixed, sigma2q, hybrid, meta, meta-2) on the
 grid, with the task's engagement reward, up to MAX_A actions and MAX_F non-zero features;
 the Kalman models (kalman-ql, kalman-uncertainty) on the same tasks by
-:mod:`engagerl.lockstep_ktd`, on the same rows; everything else runs on the scalar path.
+:mod:`engagerl.lockstep_ktd`, on the same rows; the bandit baselines by
+:mod:`engagerl.lockstep_bandits`; everything else runs on the scalar path.
 
 float32 (``precision="float32"``, opt-in; the softmax models, not the Kalman ones): the
 same loop body, compiled a second time with every lane quantity a float32 (the body takes
