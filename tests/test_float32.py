@@ -177,10 +177,10 @@ def test_float32_usage_errors():
     with pytest.raises(UsageError, match="use backend='lockstep' or 'auto'"):
         simulate("meta", {}, runs=2, task=SHORT, backend="scalar", precision="float32")
     for model in ("eps-greedy", "kalman-ql"):
-        with pytest.raises(UsageError, match=f"does not cover {model} on this task; use "
+        with pytest.raises(UsageError, match=f"not {model} on this task; use "
                                              "precision='float64'"):
             simulate(model, {}, runs=2, task=SHORT, precision="float32")
-    with pytest.raises(UsageError, match="does not cover meta on this task"):
+    with pytest.raises(UsageError, match="not meta on this task"):
         simulate("meta", {}, runs=2, task=TaskConfig(sampling="continuous"),
                  precision="float32")
     with pytest.raises(ValueError, match="precision must be one of"):
@@ -313,8 +313,8 @@ blocks = 2
 samples = 3
 eps0 = [0, 1]
 """
-    with pytest.raises(UsageError, match="does not cover eps-greedy on this task; use "
+    with pytest.raises(UsageError, match="not eps-greedy on this task; use "
                                          "precision float64"):
         spec_of(eps.replace("runs = 2", 'runs = 2\nprecision = "float32"'))
-    with pytest.raises(UsageError, match="--precision: float32 runs on the lockstep path only"):
+    with pytest.raises(UsageError, match="--precision: float32 covers fixed, sigma2q, hybrid"):
         with_overrides(spec_of(eps), precision="float32")

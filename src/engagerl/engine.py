@@ -212,8 +212,9 @@ def simulate(
             raise UsageError(f"precision={precision!r} runs on the lockstep path only; use "
                              f"backend='lockstep' or 'auto' (the scalar path is float64)")
         if batch is not lockstep.simulate_lockstep:
-            raise UsageError(f"precision={precision!r} runs on the lockstep path only, which "
-                             f"does not cover {m.name} on this task; use precision='float64'")
+            raise UsageError(f"precision={precision!r} covers fixed, sigma2q, hybrid, meta and "
+                             f"meta-2 on the lockstep path, not {m.name} on this task; use "
+                             f"precision='float64'")
         batch = functools.partial(lockstep.simulate_lockstep, precision=precision)
     out_e = np.empty(runs)
     out_r = np.empty(runs)

@@ -568,8 +568,8 @@ def _check_precision(model: str, task: TaskConfig, cacla: bool, sigma2q_init: fl
     softmax = opts[kernel.O_SELECT] == SEL_SOFTMAX and not opts[kernel.O_KALMAN]
     if not (softmax and lockstep.supports(opts, task.n_actions,
                                           len(sparse_features(agent.features)[0]))):
-        raise UsageError(f"{where}: float32 runs on the lockstep path only, which does not "
-                         f"cover {model} on this task; use precision float64")
+        raise UsageError(f"{where}: float32 covers fixed, sigma2q, hybrid, meta and meta-2 on "
+                         f"the lockstep path, not {model} on this task; use precision float64")
 
 
 def with_overrides(spec: SweepSpec, *, samples: int | None = None, runs: int | None = None,
