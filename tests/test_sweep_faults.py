@@ -343,7 +343,14 @@ def test_worker_deaths_spread_over_a_sweep_do_not_abort_it(tmp_path):
     def kill_every_fourth(unit, res, path):
         done.append(unit)
         if len(done) % 4 == 0 and len(notes) < 4 and ex._pool is not None:
-            os.kill(next(iter(ex._pool._processes)), signal.SIGKILL)
+            # A live worker (the pool may still list one killed a moment ago: with fast
+            # chunks the next kill can come before the pool has noticed the last death).
+            for pid in list(ex._pool._processes):
+                try:
+                    os.kill(pid, signal.SIGKILL)
+                    break
+                except ProcessLookupError:
+                    continue
 
     report = run_sweep(spec, tmp_path / "o", executor=ex, progress=False,
                        on_chunk=kill_every_fourth)
