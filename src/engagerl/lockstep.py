@@ -394,6 +394,20 @@ N_ROWS = R_WA + MAX_A * MAX_F
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy")
+def record_lanes(trace, Z, i0, n, t):
+    """Write step t's trace column (t + 1) of the block's first n lanes, runs i0.."""
+    col = t + 1
+    for ln in range(n):
+        trace[TR_E, i0 + ln, col] = Z[R_E, ln]
+        trace[TR_EHAT, i0 + ln, col] = Z[R_E, ln]
+        trace[TR_R, i0 + ln, col] = Z[R_R, ln] if t >= 0 else 0.0
+        trace[TR_A, i0 + ln, col] = Z[R_A, ln] + 1
+        trace[TR_THETA, i0 + ln, col] = Z[R_THETA, ln]
+        trace[TR_BETA, i0 + ln, col] = Z[R_BETA, ln]
+        trace[TR_SIGMA, i0 + ln, col] = Z[R_SIGMA, ln]
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _draw_grid_block(Z, u, buf, L, pmin, step, n_grid):
     """kernel.draw_grid for every lane: the grid index into Z[R_J] (as a float).
 
@@ -1154,15 +1168,7 @@ def _block_loop(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s_val, 
             for ln in range(L):
                 Z[R_THETA, ln] = pmin_l + Z[R_J, ln] * step_l
             if record:
-                col = t + 1
-                for ln in range(min(L, R - i0)):
-                    trace[TR_E, i0 + ln, col] = Z[R_E, ln]
-                    trace[TR_EHAT, i0 + ln, col] = Z[R_E, ln]
-                    trace[TR_R, i0 + ln, col] = Z[R_R, ln] if t >= 0 else 0.0
-                    trace[TR_A, i0 + ln, col] = Z[R_A, ln] + 1
-                    trace[TR_THETA, i0 + ln, col] = Z[R_THETA, ln]
-                    trace[TR_BETA, i0 + ln, col] = Z[R_BETA, ln]
-                    trace[TR_SIGMA, i0 + ln, col] = Z[R_SIGMA, ln]
+                record_lanes(trace, Z, i0, min(L, R - i0), t)
         for ln in range(min(L, R - i0)):
             out_e[i0 + ln] = (acc[R_SUME, ln] + e0) / (T + 1)
             out_r[i0 + ln] = acc[R_SUMR, ln] / (T + 1)

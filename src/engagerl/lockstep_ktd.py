@@ -65,13 +65,6 @@ from engagerl.kernel import (
     P_VAR_OBS,
     SIGMA_FLOOR,
     SIGMA_MAX_FRACTION,
-    TR_A,
-    TR_BETA,
-    TR_E,
-    TR_EHAT,
-    TR_R,
-    TR_SIGMA,
-    TR_THETA,
 )
 from engagerl.lockstep import (
     MAX_A,
@@ -106,6 +99,7 @@ from engagerl.lockstep import (
     R_WV,
     ROW,
     _draw_grid_block,
+    record_lanes,
     vexp,
     vsigmoid_width,
 )
@@ -696,15 +690,7 @@ def simulate_lockstep_ktd(params, run_ids, seed, opts, tv, a_star, mu_star, s_id
             for ln in range(L):
                 Z[R_THETA, ln] = pmin + Z[R_J, ln] * step
             if record:
-                col = t + 1
-                for ln in range(min(L, R - i0)):
-                    trace[TR_E, i0 + ln, col] = Z[R_E, ln]
-                    trace[TR_EHAT, i0 + ln, col] = Z[R_E, ln]
-                    trace[TR_R, i0 + ln, col] = Z[R_R, ln] if t >= 0 else 0.0
-                    trace[TR_A, i0 + ln, col] = Z[R_A, ln] + 1
-                    trace[TR_THETA, i0 + ln, col] = Z[R_THETA, ln]
-                    trace[TR_BETA, i0 + ln, col] = Z[R_BETA, ln]
-                    trace[TR_SIGMA, i0 + ln, col] = Z[R_SIGMA, ln]
+                record_lanes(trace, Z, i0, min(L, R - i0), t)
         for ln in range(min(L, R - i0)):
             out_e[i0 + ln] = (Z[R_SUME, ln] + e0) / (T + 1)
             out_r[i0 + ln] = Z[R_SUMR, ln] / (T + 1)
