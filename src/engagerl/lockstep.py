@@ -20,6 +20,12 @@ branch (each case is computed and the lane's one selected); and for the TCDS sha
 actions, 2 non-zero features) learning, the softmax and the action's selection are each one
 lane loop with the actions written out, since a loop per action leaves loops too short to
 pay for themselves (each costs its set-up and reloads; about 75 of them a step before).
+Two patterns keep a lane loop scalar and are avoided: a table lookup by a lane's index
+inside arithmetic (the task's H is looked up in a loop of its own, into a row, and the
+engagement step reads the row), and a select between two loads (the compiler turns it into
+a load from a selected address: the learned action's sigma2_Q and output are taken by a
+chain of selects on registers). Both were found in an instruction-level profile (perf on
+the compiled block loop), 12 % and 15 % of float32's time.
 What stays scalar: a lane whose grid weights spread past the nearest point (sigma off its
 floor) builds its weights lane by lane, as the scalar draw does, after its two exponentials
 were taken for all lanes; that is most of what is left of a step for ``fixed`` and for
@@ -383,6 +389,7 @@ MAX_F = 4
 (R_GAMMA, R_ALPHA_Q, R_ALPHA_C, R_ALPHA_A, R_BETA_FIX, R_SIGMA_FIX, R_GAIN, R_BONUS, R_MU,
  R_TAU1, R_TAU2) = range(32, 43)
 R_SHIFT = 43  # (float32) the softmax's largest capped logit
+R_H = 44  # the task's re-engagement H of each lane's parameter
 R_Q = 48
 R_ACT = R_Q + MAX_A
 R_S2Q = R_ACT + MAX_A
@@ -735,9 +742,11 @@ def _block_loop(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s_val, 
                     for j in range(n_grid):
                         h_tab[j] = reengagement(pmin + j * step, mu_opt, width)
                     mu_tab = mu_opt
+                for ln in range(L):  # the table lookup on its own: the next loop vectorises
+                    Z[R_H, ln] = h_tab[np.int64(Z[R_J, ln])]
                 for ln in range(L):
                     e = Z[R_E, ln]
-                    h = h_tab[np.int64(Z[R_J, ln])]
+                    h = Z[R_H, ln]
                     up = e + eta1 * h * (e_max - e)  # engagement_step, each case computed
                     down = e - eta2 * h * (e_min - e)
                     miss = e + eta2 * (e_min - e)
@@ -1126,15 +1135,33 @@ def _block_loop(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s_val, 
                                 Z[R_A, ln] = j
                                 break
             # Its exploration width, floored at 0.1.
-            for ln in range(L):
-                Z[R_S2A, ln] = 0.0
-                Z[R_CENTER, ln] = 0.0
-            for j in range(A):
-                fj = ft(j)
+            if tcds:  # one lane loop, the actions written out (each select on a register)
                 for ln in range(L):
-                    on = Z[R_A, ln] == fj
-                    Z[R_S2A, ln] = Z[R_S2Q + j, ln] if on else Z[R_S2A, ln]
-                    Z[R_CENTER, ln] = Z[R_ACT + j, ln] if on else Z[R_CENTER, ln]
+                    a = Z[R_A, ln]
+                    s2a = Z[R_S2Q + 0, ln]
+                    cen = Z[R_ACT + 0, ln]
+                    s2a = Z[R_S2Q + 1, ln] if a == ft(1) else s2a
+                    cen = Z[R_ACT + 1, ln] if a == ft(1) else cen
+                    s2a = Z[R_S2Q + 2, ln] if a == ft(2) else s2a
+                    cen = Z[R_ACT + 2, ln] if a == ft(2) else cen
+                    s2a = Z[R_S2Q + 3, ln] if a == ft(3) else s2a
+                    cen = Z[R_ACT + 3, ln] if a == ft(3) else cen
+                    s2a = Z[R_S2Q + 4, ln] if a == ft(4) else s2a
+                    cen = Z[R_ACT + 4, ln] if a == ft(4) else cen
+                    s2a = Z[R_S2Q + 5, ln] if a == ft(5) else s2a
+                    cen = Z[R_ACT + 5, ln] if a == ft(5) else cen
+                    Z[R_S2A, ln] = s2a
+                    Z[R_CENTER, ln] = cen
+            else:
+                for ln in range(L):
+                    Z[R_S2A, ln] = 0.0
+                    Z[R_CENTER, ln] = 0.0
+                for j in range(A):
+                    fj = ft(j)
+                    for ln in range(L):
+                        on = Z[R_A, ln] == fj
+                        Z[R_S2A, ln] = Z[R_S2Q + j, ln] if on else Z[R_S2A, ln]
+                        Z[R_CENTER, ln] = Z[R_ACT + j, ln] if on else Z[R_CENTER, ln]
             if sigma_rule == S_FIXED:
                 for ln in range(L):
                     Z[R_SIGMA, ln] = max(Z[R_SIGMA_FIX, ln], floor)
