@@ -76,6 +76,53 @@ def _helpers64(x, y, z):
     return (lockstep._fexp(x), lockstep._sigmoid_width(y, x), lockstep._reward(x, y, y, x, y))
 
 
+@numba.njit(cache=False)  # not cached: it inlines lockstep's scans, whose edits a cache misses
+def _scan_both(j0, right, left, q2, u, n_grid):
+    """Each case's draw by the float32 scan (pairs and bisection) and by the float64 one (one
+    point at a time) on the same numbers."""
+    n = j0.size
+    out32 = np.empty(n, dtype=np.int64)
+    out64 = np.empty(n, dtype=np.int64)
+    buf32 = np.empty(2 * n_grid + 2, dtype=np.float32)
+    buf64 = np.empty(n_grid)
+    for i in range(n):
+        out32[i] = lockstep._scan_grid32(buf32, j0[i], np.float32(right[i]),
+                                         np.float32(left[i]), np.float32(q2[i]),
+                                         np.float32(u[i]), n_grid)
+        out64[i] = lockstep._scan_grid(buf64, j0[i], right[i], left[i], q2[i], u[i], n_grid)
+    return out32, out64
+
+
+def test_float32_grid_scan_draws_the_float64_scans_point():
+    """The float32 draw of a lane whose weights spread builds them two at a time and bisects
+    their sums; on the same centre, width and uniform it lands where the float64 scan does,
+    but where u * total falls within float32 rounding of a cumulative weight (then on a
+    neighbour). An off-by-one in either bisection, a pair advanced by the wrong ratio or a
+    side cut short moves many draws (a quarter of the uniforms in each tail, where the far
+    points are drawn)."""
+    rng = np.random.default_rng(11)
+    n, n_grid, pmin, step = 40_000, 41, -100.0, 5.0
+    sigma = np.where(rng.random(n) < 0.5, rng.uniform(0.5, 4.0, n), rng.uniform(4.0, 20.0, n))
+    sigma[: n // 10] = 20.0  # sigma at its largest: every point of the grid weighs
+    center = rng.uniform(-110.0, 110.0, n)
+    j0 = np.clip(np.floor((center - pmin) / step + 0.5), 0, n_grid - 1).astype(np.int64)
+    d0 = pmin + j0 * step - center
+    inv2s2 = 1.0 / (2.0 * sigma * sigma)
+    right = np.exp(-(2.0 * d0 * step + step * step) * inv2s2).astype(np.float32)
+    left = np.exp((2.0 * d0 * step - step * step) * inv2s2).astype(np.float32)
+    q2 = np.exp(-2.0 * step * step * inv2s2).astype(np.float32)
+    k = rng.integers(0, 2**24, n)
+    k[n // 2: 3 * n // 4] = rng.integers(0, 2**10, n // 4)  # the tails: the far points
+    k[3 * n // 4:] = 2**24 - 1 - rng.integers(0, 2**10, n - 3 * n // 4)
+    u = (k * 2.0**-24).astype(np.float32)
+    got, want = _scan_both(j0, right.astype(np.float64), left.astype(np.float64),
+                           q2.astype(np.float64), u.astype(np.float64), n_grid)
+    off = np.abs(got - want)
+    assert off.max() <= 1
+    assert (off > 0).mean() < 1e-3, (off > 0).mean()
+    assert (got != j0).mean() > 0.5  # the cases do reach past the nearest point
+
+
 def test_helpers_are_chosen_by_type():
     z = np.uint64(0xFEDCBA9876543210)
     r32 = _helpers(F32(-0.3), F32(2.0), z)
