@@ -23,9 +23,11 @@ pay for themselves (each costs its set-up and reloads; about 75 of them a step b
 Two patterns keep a lane loop scalar and are avoided: a table lookup by a lane's index
 inside arithmetic (the task's H is looked up in a loop of its own, into a row, and the
 engagement step reads the row), and a select between two loads (the compiler turns it into
-a load from a selected address: the learned action's sigma2_Q and output are taken by a
-chain of selects on registers). Both were found in an instruction-level profile (perf on
-the compiled block loop), 12 % and 15 % of float32's time.
+a load from a selected address, and so does a chain of selects that starts from a load:
+the learned action's sigma2_Q and output are taken by a chain of selects on registers that
+starts from zero). Both were found in an instruction-level profile (perf on
+the compiled block loop), 12 % and 15 % of float32's time; the chain from a load was
+still 10 %.
 What stays scalar: a lane whose grid weights spread past the nearest point (sigma off its
 floor) builds its weights lane by lane, as the scalar draw does, after its two exponentials
 were taken for all lanes; that is most of what is left of a step for ``fixed`` and for
@@ -1195,8 +1197,8 @@ def _block_loop(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s_val, 
             if tcds:  # one lane loop, the actions written out (each select on a register)
                 for ln in range(L):
                     a = Z[R_A, ln]
-                    s2a = Z[R_S2Q + 0, ln]
-                    cen = Z[R_ACT + 0, ln]
+                    s2a = Z[R_S2Q + 0, ln] if a == ft(0) else zero
+                    cen = Z[R_ACT + 0, ln] if a == ft(0) else zero
                     s2a = Z[R_S2Q + 1, ln] if a == ft(1) else s2a
                     cen = Z[R_ACT + 1, ln] if a == ft(1) else cen
                     s2a = Z[R_S2Q + 2, ln] if a == ft(2) else s2a
