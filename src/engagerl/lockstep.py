@@ -578,7 +578,7 @@ def _draw_grid_block32(Z, u, buf, L, pmin, step, n_grid):
 
 @numba.njit(cache=True, inline="always", error_model="numpy")
 def _side_sums32(buf, off, n, ratio, q2):
-    """One side of j0 (float32): its weights outwards, w_k = w_(k-1) ratio q2^(k-2), until the
+    """One side of j0 (float32): its weights outwards, w_k = w_(k-1) ratio q2^(k-1), until the
     first below GRID_TINY or n of them; buf[off + k] = the sum of the first k (buf[off] = 0).
     Two points a step, each from the one two before (w_(k+2) = w_k ratio^2 q2^(2k+1)), so
     that the multiplications form two chains. Returns (the count, their sum)."""
