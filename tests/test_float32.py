@@ -108,9 +108,10 @@ def test_float32_grid_scan_draws_the_float64_scans_point():
     j0 = np.clip(np.floor((center - pmin) / step + 0.5), 0, n_grid - 1).astype(np.int64)
     d0 = pmin + j0 * step - center
     inv2s2 = 1.0 / (2.0 * sigma * sigma)
-    right = np.exp(-(2.0 * d0 * step + step * step) * inv2s2).astype(np.float32)
-    left = np.exp((2.0 * d0 * step - step * step) * inv2s2).astype(np.float32)
-    q2 = np.exp(-2.0 * step * step * inv2s2).astype(np.float32)
+    with np.errstate(over="ignore"):  # a far-off centre's ratio is inf in float32, as there
+        right = np.exp(-(2.0 * d0 * step + step * step) * inv2s2).astype(np.float32)
+        left = np.exp((2.0 * d0 * step - step * step) * inv2s2).astype(np.float32)
+        q2 = np.exp(-2.0 * step * step * inv2s2).astype(np.float32)
     k = rng.integers(0, 2**24, n)
     k[n // 2: 3 * n // 4] = rng.integers(0, 2**10, n // 4)  # the tails: the far points
     k[3 * n // 4:] = 2**24 - 1 - rng.integers(0, 2**10, n - 3 * n // 4)

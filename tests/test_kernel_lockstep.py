@@ -45,31 +45,41 @@ def test_vexp_edges():
     assert lockstep.vexp(0.0) == 1.0
 
 
-@pytest.mark.parametrize("model", COVERED)
-@pytest.mark.parametrize("agent", [AgentOptions(), AgentOptions(cacla=True)])
-def test_lockstep_matches_scalar(model, agent):
-    # 37 runs: two full blocks of 16 and a padded one.
-    p = preset_params(model, "tcds-best")
-    a = simulate(model, p, runs=37, seed=4, task=SHORT, trace=True, backend="scalar",
-                 agent=agent)
-    b = simulate(model, p, runs=37, seed=4, task=SHORT, trace=True, backend="lockstep",
-                 agent=agent)
-    for name in ("engagement", "e_hat", "reward", "action", "param"):
+def _assert_same_bits(a, b):
+    assert a.trace.keys() == b.trace.keys()
+    for name in a.trace:
         np.testing.assert_array_equal(a.trace[name], b.trace[name], err_msg=name)
-    for name in ("beta", "sigma"):  # the exponentials differ from libm's in the last bits
-        np.testing.assert_allclose(a.trace[name], b.trace[name], rtol=0, atol=1e-12,
-                                   err_msg=name)
     np.testing.assert_array_equal(a.mean_engagement, b.mean_engagement)
     np.testing.assert_array_equal(a.mean_reward, b.mean_reward)
 
 
-def test_sigma_trend_matches_scalar():
+@pytest.mark.parametrize("model", COVERED)
+@pytest.mark.parametrize("agent", [AgentOptions(), AgentOptions(cacla=True),
+                                   AgentOptions(features=(1.0, 0.5, 2.0))])  # not TCDS's shape
+def test_lockstep_gives_the_scalar_paths_bits(model, agent):
+    # Both paths take every exponential from vmath.vexp and compute each step's operations
+    # in the same order, so every traced number (beta and sigma included) is equal to the
+    # bit, at the tuned setting and at settings that differ run by run. 37 runs: two full
+    # blocks of 16 and a padded one.
+    rng = np.random.default_rng(11)
+    for p in (preset_params(model, "tcds-best"),
+              {"tau1": rng.uniform(1.0, 60.0, 37), "mu": rng.uniform(0.005, 0.9, 37),
+               "beta": rng.uniform(1.0, 60.0, 37), "sigma": rng.uniform(0.5, 30.0, 37),
+               "gain": rng.uniform(0.0, 3.0, 37), "alpha_q": rng.uniform(0.01, 0.5, 37)}):
+        p = {k: v for k, v in p.items() if k in get_model(model).uses}
+        a = simulate(model, p, runs=37, seed=4, task=SHORT, trace=True, backend="scalar",
+                     agent=agent)
+        b = simulate(model, p, runs=37, seed=4, task=SHORT, trace=True, backend="lockstep",
+                     agent=agent)
+        _assert_same_bits(a, b)
+
+
+def test_sigma_trend_gives_the_scalar_paths_bits():
     ag = AgentOptions(sigma_trend=True)
     a = simulate("meta", {}, runs=20, seed=8, task=SHORT, trace=True, backend="scalar", agent=ag)
     b = simulate("meta", {}, runs=20, seed=8, task=SHORT, trace=True, backend="lockstep",
                  agent=ag)
-    np.testing.assert_array_equal(a.trace["action"], b.trace["action"])
-    np.testing.assert_allclose(a.trace["sigma"], b.trace["sigma"], rtol=0, atol=1e-12)
+    _assert_same_bits(a, b)
 
 
 def _direct(model: str, runs: int, lanes: int, run_ids: np.ndarray | None = None):
@@ -121,14 +131,38 @@ def test_lockstep_covers_only_what_it_computes():
 
 def test_lanes_for_small_batches():
     assert block_lanes(1, 2) == 1
-    assert block_lanes(20, 2) == 10
+    assert block_lanes(7, 2) == 4
+    assert block_lanes(12, 2) == 8  # two 8-lane blocks, one per thread
+    assert block_lanes(16, 2) == 8
+    assert block_lanes(20, 2) == lockstep.LANES  # 16 + a padded 16: sooner than 3 of 8
     assert block_lanes(33, 2) == lockstep.LANES
+    assert block_lanes(16, 1) == lockstep.LANES
     assert block_lanes(5, 0) == 5
-    # A lone run (lanes 1) gives its number in a batch of 16-lane blocks.
+    assert block_lanes(20, 2, vector=False) == 10  # the bandit kernels: split evenly
+    # A lone run gives its numbers in a batch of 16-lane blocks (scalar and lockstep path).
     p = preset_params("meta", "tcds-best")
-    one = simulate("meta", p, runs=1, seed=3, task=SHORT, run_ids=np.array([40]))
-    many = simulate("meta", p, runs=64, seed=3, task=SHORT)
+    one = simulate("meta", p, runs=1, seed=3, task=SHORT, run_ids=np.array([40]), trace=True)
+    many = simulate("meta", p, runs=64, seed=3, task=SHORT, trace=True)
     assert one.mean_engagement[0] == many.mean_engagement[40]
+    for name in one.trace:
+        np.testing.assert_array_equal(one.trace[name][0], many.trace[name][40], err_msg=name)
+
+
+def test_auto_puts_a_small_softmax_batch_on_the_scalar_path(monkeypatch):
+    calls = []
+    real = lockstep.simulate_lockstep
+
+    def spy(params, *args, **kwargs):
+        calls.append(params.shape[0])
+        return real(params, *args, **kwargs)
+
+    monkeypatch.setattr(lockstep, "simulate_lockstep", spy)
+    for runs in (1, 7, 8, 30):
+        simulate("meta", {}, runs=runs, seed=1, task=SHORT)
+    assert calls == [8, 30]
+    simulate("meta", {}, runs=3, seed=1, task=SHORT, backend="lockstep")  # as asked
+    simulate("meta", {}, runs=3, seed=1, task=SHORT, precision="float32")  # lockstep only
+    assert calls == [8, 30, 3, 3]
 
 
 def test_backend_errors():

@@ -18,7 +18,7 @@ FIELDS = ("engagement", "e_hat", "reward", "action", "param", "beta", "sigma")
 
 
 def _same_traces(a, b):
-    # Every transcendental number is libm's on both paths: equal bit for bit.
+    # Both paths take the same transcendental functions (libm's log and sqrt, vmath.vexp).
     for name in FIELDS:
         np.testing.assert_array_equal(a.trace[name], b.trace[name], err_msg=name)
     np.testing.assert_array_equal(a.mean_engagement, b.mean_engagement)

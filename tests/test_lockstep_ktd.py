@@ -14,14 +14,13 @@ from engagerl.task import TaskConfig
 
 KALMAN = ("kalman-ql", "kalman-uncertainty")
 SHORT = TaskConfig(blocks=3, block_length=120)
-EXACT = ("engagement", "e_hat", "reward", "action", "param", "beta")
 
 
 def _same_traces(a, b):
-    for name in EXACT:
+    # Both paths take their exponentials from vmath.vexp: every number equal to the bit.
+    assert a.trace.keys() == b.trace.keys()
+    for name in a.trace:
         np.testing.assert_array_equal(a.trace[name], b.trace[name], err_msg=name)
-    # sigma = G(-g P_aa) through the lockstep exponential (within 2 ulp of libm's)
-    np.testing.assert_allclose(a.trace["sigma"], b.trace["sigma"], rtol=0, atol=1e-12)
     np.testing.assert_array_equal(a.mean_engagement, b.mean_engagement)
     np.testing.assert_array_equal(a.mean_reward, b.mean_reward)
 

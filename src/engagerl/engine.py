@@ -44,18 +44,45 @@ BACKENDS = ("auto", "scalar", "lockstep")
 (:func:`engagerl.kernel.run_agent`, every model); ``lockstep`` blocks of runs together
 (:mod:`engagerl.lockstep`, vectorised across runs; the models and tasks
 :func:`engagerl.lockstep.supports` accepts, and the bandit baselines by
-:mod:`engagerl.lockstep_bandits`, whose traces are the scalar path's bit for bit);
-``auto`` (the default, and what sweeps use) the lockstep path where it applies, else the
-scalar one. The two agree to the last bits of the exponentials (the lockstep path's is
-within 2 ulp of libm's: README, "Kernel backends"); ``scalar`` is the path the exactness
-tests against the authors' logs replay through."""
+:mod:`engagerl.lockstep_bandits`); ``auto`` (the default, and what sweeps use) whichever is
+faster for the batch: the lockstep path where it applies, except a slice of fewer than
+:data:`SCALAR_BELOW` runs of a softmax model in float64, which the scalar path computes.
+In float64 the two give the same bits (every path takes its exponentials from
+:func:`engagerl.vmath.vexp`; tests/test_kernel_lockstep.py compares their traces), so
+the choice never changes a result."""
+
+SCALAR_BELOW = 8
+"""Under ``auto``, fewer runs than this of fixed, sigma2q, hybrid, meta or meta-2 (float64)
+take the scalar path: a lockstep block narrower than a vector computes its lanes one at a
+time, with the block's own overheads on top (R = 1 to 8 on the 2-core machine: the scalar
+path 1.1-1.3x faster for meta and fixed; from 8 runs, 8-lane blocks 1.9x faster). The
+Kalman models and the baselines stay on the lockstep path, which is faster for them at
+every size."""
+
+# The time of a 16-lane block against an 8-lane one (meta, 2 threads: 3.2e7 agent-steps/s
+# in 8-lane blocks at R = 16, 4.2e7 in 16-lane blocks at R = 32): in units of 8 lanes.
+_BLOCK_TIME = {16: 3, 8: 2}
 
 
-def block_lanes(runs: int, threads: int) -> int:
-    """Lanes per lockstep block for a batch of ``runs`` on ``threads`` threads:
-    ``lockstep.LANES``, or fewer when the batch is too small to give every thread a full
-    block (a lone run is not computed 16 times). A run's result does not depend on it."""
-    return max(1, min(lockstep.LANES, -(-runs // max(1, threads))))
+def block_lanes(runs: int, threads: int, vector: bool = True) -> int:
+    """Lanes per lockstep block for a batch of ``runs`` on ``threads`` threads.
+
+    With ``vector`` (the kernels whose lane loops are vector code: lockstep and
+    lockstep_ktd), 8 or 16, whichever finishes the batch sooner (blocks of a width that is
+    not a multiple of the vector's compute the rest lane by lane; a short last block is
+    padded); batches of fewer than 8 runs, and the bandit kernels (``vector=False``,
+    mostly lane by lane), split the runs evenly over the threads, up to
+    ``lockstep.LANES`` (a lone run is not computed 16 times). A run's result does not depend
+    on it."""
+    threads = max(1, threads)
+    if not vector or runs < 8:
+        return max(1, min(lockstep.LANES, -(-runs // threads)))
+
+    def span(lanes: int) -> int:  # the batch's time, in rounds of blocks over the threads
+        blocks = -(-runs // lanes)
+        return -(-blocks // threads) * _BLOCK_TIME[lanes]
+
+    return min(_BLOCK_TIME, key=span)  # 16 first: it wins a tie
 
 
 @dataclass(frozen=True)
@@ -156,9 +183,9 @@ def simulate(
     With ``trace=True`` the result carries per-step arrays (runs x (steps + 1)).
     Parameter names and values are checked against their valid ranges (docs/model.md#models).
     ``progress``, if given, is called with the number of
-    runs each slice completes. ``backend`` picks the batched path (:data:`BACKENDS`); the
-    two agree to the last bits of the exponentials (within 1e-12), and a run's result
-    does not depend on the batch, chunk or thread count on either.
+    runs each slice completes. ``backend`` picks the batched path (:data:`BACKENDS`); in
+    float64 the two give the same bits, and a run's result does not depend on the
+    backend, batch, chunk or thread count.
     ``precision="float32"`` (opt-in, the lockstep path only: backend "lockstep", or "auto"
     where it picks that path) computes every lane in float32, faster, with statistics
     within sampling error of float64's but other runs (docs/sweeps.md#float32); the
@@ -225,13 +252,17 @@ def simulate(
     # (seed, run id), so slicing changes nothing in the results.
     width = max(1, SLICE_STEPS // max(T, 1))
     t0 = time.perf_counter()
+    # auto: a small slice of a softmax model in float64 is faster on the scalar path.
+    small_to_scalar = (asked == "auto" and batch is lockstep.simulate_lockstep
+                       and precision == "float64")
     for lo in range(0, runs, width):
         hi = min(runs, lo + width)
         tr_slice = tr[:, lo:hi] if trace else tr
-        if batch is not None:
+        if batch is not None and not (small_to_scalar and hi - lo < SCALAR_BELOW):
             batch(pm[lo:hi], ids[lo:hi], np.uint64(seed), opts, tv, a_star, mu_star, s_idx,
                   s_val, task.n_actions, float(agent.sigma2q_init), out_e[lo:hi],
-                  out_r[lo:hi], tr_slice, block_lanes(hi - lo, numba.get_num_threads()))
+                  out_r[lo:hi], tr_slice,
+                  block_lanes(hi - lo, numba.get_num_threads(), vector=not bandits))
         else:
             kernel.simulate_batch(pm[lo:hi], ids[lo:hi], np.uint64(seed), opts, tv, a_star,
                                   mu_star, s_idx, s_val, len(agent.features), task.n_actions,

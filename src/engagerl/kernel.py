@@ -68,6 +68,7 @@ from engagerl.task import (
     reengagement,
     reward,
 )
+from engagerl.vmath import vexp
 
 # Parameter columns (same order as models.PARAM_NAMES).
 P_BETA, P_GAMMA, P_ALPHA_Q, P_ALPHA_C, P_ALPHA_A, P_SIGMA, P_GAIN, P_BONUS = range(8)
@@ -191,10 +192,10 @@ def arm_variance(n_j: float, s_j: float, q_j: float) -> float:
 
 # ---------------------------------------------------------------------------------------
 # Scalar pieces of the equations.
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def sigmoid_width(sigma_max: float, x: float) -> float:
     """sigma_max / (1 + 19 exp(x)) (x = -g P_aa, g m, ...); docs/model.md#the-seven-models."""
-    return sigma_max / (1.0 + SIGMOID_RATIO * math.exp(x))
+    return sigma_max / (1.0 + SIGMOID_RATIO * vexp(x))
 
 
 @numba.njit(cache=True, inline="always")
@@ -387,13 +388,13 @@ def draw_grid(vec, off, center, sigma, u, pmin, step, n_grid):
     d0 = pmin + j0 * step - center
     inv2s2 = 1.0 / (2.0 * sigma * sigma)
     peak = -d0 * d0 * inv2s2
-    if peak < -700.0 and math.exp(peak) == 0.0:
+    if peak < -700.0 and vexp(peak) == 0.0:
         return n_grid - 1
     # Both neighbours negligible (the common case once sigma is at its floor): no exp needed.
     if (step * step - 2.0 * abs(d0) * step) * inv2s2 > _LN_GRID_TINY:
         return j0
-    right = math.exp(-(2.0 * d0 * step + step * step) * inv2s2)  # w[j0+1] / w[j0]
-    q2 = math.exp(-2.0 * step * step * inv2s2)
+    right = vexp(-(2.0 * d0 * step + step * step) * inv2s2)  # w[j0+1] / w[j0]
+    q2 = vexp(-2.0 * step * step * inv2s2)
     vec[off + j0] = 1.0
     total = 1.0
     hi = j0
@@ -408,7 +409,7 @@ def draw_grid(vec, off, center, sigma, u, pmin, step, n_grid):
         hi = j
         ratio *= q2
     lo = j0
-    ratio = q2 / right if right > 0.0 else math.exp((2.0 * d0 * step - step * step) * inv2s2)
+    ratio = q2 / right if right > 0.0 else vexp((2.0 * d0 * step - step * step) * inv2s2)
     w = 1.0
     for j in range(j0 - 1, -1, -1):
         w *= ratio
@@ -771,7 +772,7 @@ def _loop(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star, W, vec, sc, 
             for j in range(A):
                 v = softmax_value(values_rule, vec[o_q + j], vec[o_kv + j], vec[o_P + j * A + j],
                                   vec[o_s2q + j], bonus)
-                x = math.exp(min(beta * v, LOGIT_CAP))  # Eq. 3, as the original: no shift
+                x = vexp(min(beta * v, LOGIT_CAP))  # Eq. 3, as the original: no shift
                 vec[o_w + j] = x
                 total += x
             if not (total > 0.0 and total < np.inf):
@@ -784,7 +785,7 @@ def _loop(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star, W, vec, sc, 
                     vmax = max(vmax, beta * v)
                 total = 0.0
                 for j in range(A):
-                    x = math.exp(vec[o_w + j] - vmax)
+                    x = vexp(vec[o_w + j] - vmax)
                     vec[o_w + j] = x
                     total += x
             # The action: drawn (first cumulative weight reaching u * total) or recorded.

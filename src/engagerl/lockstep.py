@@ -1,13 +1,13 @@
 """A block of runs in lockstep: the batched path vectorised across runs.
 
-The scalar loop (:func:`engagerl.kernel.run_agent`) computes one run at a time, and its
-exponentials are calls into libm. Here each thread advances ``LANES`` runs together, every
-learned quantity held as a row over the runs (structure of arrays), so each phase of the
-step is a short loop over the lanes that the compiler turns into vector instructions:
-the softmax, the exploration widths and the grid draw of all lanes at once. The exponential
-is :func:`vexp`, written in plain arithmetic so that it vectorises; it is within 2 units in
-the last place of libm's, which is the only difference from the scalar path (the action and
-parameter draws are the same unless a uniform lands within about 1e-16 of a boundary).
+The scalar loop (:func:`engagerl.kernel.run_agent`) computes one run at a time. Here each
+thread advances up to ``LANES`` runs together, every learned quantity held as a row over the
+runs (structure of arrays), so each phase of the step is a short loop over the lanes that
+the compiler turns into vector instructions: the softmax, the exploration widths and the
+grid draw of all lanes at once. The exponential is :func:`engagerl.vmath.vexp`, plain
+arithmetic that vectorises, and the scalar loop takes its exponentials from it too; every
+lane computes the scalar loop's operations in its order, so in float64 a run's numbers are
+the scalar path's bit for bit (tests/test_kernel_lockstep.py).
 
 Each lane draws from its run's own stream and computes exactly the same operations whatever
 its neighbours, so a run's result does not depend on the block it falls in, the batch, the
@@ -112,6 +112,7 @@ from engagerl.kernel import (
     saturation_point,
     td_errors,
 )
+from engagerl.kernel import sigmoid_width as vsigmoid_width
 from engagerl.models import (
     B_FIXED,
     S_FIXED,
@@ -141,6 +142,7 @@ from engagerl.task import (
     reengagement,
     reward,
 )
+from engagerl.vmath import vexp
 
 LANES = 16
 """Runs per block (per thread at a time): four 256-bit vectors of float64 (measured on the
@@ -161,75 +163,6 @@ def supports(opts: np.ndarray, n_actions: int, n_features: int) -> bool:
                     and not (opts[O_NEED_S2Q] or opts[O_NEED_M1] or opts[O_NEED_M2]))
     return bool(opts[O_VALUES] in (V_Q, V_Q_SIGMA2)
                 and opts[O_SIGMA] in (S_FIXED, S_SIGMA2Q, S_SIGMA2Q_META1, S_META1, S_META2))
-
-
-# ---------------------------------------------------------------------------------------
-# The exponential, in arithmetic the compiler vectorises.
-@intrinsic
-def _int_bits_as_float(typingctx, x):
-    """The 64 bits of an int64 read as a float64 (a bit cast, no conversion)."""
-    def codegen(context, builder, signature, args):
-        return builder.bitcast(args[0], ir.DoubleType())
-    return types.float64(types.int64), codegen
-
-
-@intrinsic
-def _fma(typingctx, a, b, c):
-    """a * b + c rounded once (llvm.fma: one instruction where the CPU has FMA, and it
-    vectorises; the same bits in a vector lane as in a scalar one)."""
-    def codegen(context, builder, signature, args):
-        d = ir.DoubleType()
-        fn = builder.module.declare_intrinsic("llvm.fma", [d], ir.FunctionType(d, [d, d, d]))
-        return builder.call(fn, args)
-    return types.float64(types.float64, types.float64, types.float64), codegen
-
-
-_LOG2E = 1.4426950408889634
-_LN2_HI = 6.93147180369123816490e-01  # fdlibm's split of ln 2: n * hi is exact for |n| < 2^20
-_LN2_LO = 1.90821492927058770002e-10
-_SHIFTER = 6755399441055744.0  # 1.5 * 2^52: adding it rounds to an integer
-
-
-@numba.njit(cache=True, inline="always", error_model="numpy")
-def vexp(x: float) -> float:
-    """exp(x), within 2 ulp of libm, from arithmetic only (so loops over it vectorise).
-
-    x = k ln 2 + r with |r| <= ln 2 / 2 (Cody and Waite's two-part ln 2); exp(r) by its
-    Taylor polynomial to degree 13 (truncation below 1e-17 relative), Horner's scheme in
-    fused multiply-adds; times 2^k built from
-    the exponent bits in two halves, so that gradual underflow and overflow to inf come out
-    as in libm. NaN gives NaN.
-    """
-    x = min(max(x, -750.0), 710.0)
-    kf = (x * _LOG2E + _SHIFTER) - _SHIFTER
-    r = (x - kf * _LN2_HI) - kf * _LN2_LO
-    p = 1.0 / 6227020800.0
-    # (mypy reads an intrinsic's typing signature, which takes the typing context first.)
-    p = _fma(p, r, 1.0 / 479001600.0)  # type: ignore[call-arg]
-    p = _fma(p, r, 1.0 / 39916800.0)
-    p = _fma(p, r, 1.0 / 3628800.0)
-    p = _fma(p, r, 1.0 / 362880.0)
-    p = _fma(p, r, 1.0 / 40320.0)
-    p = _fma(p, r, 1.0 / 5040.0)
-    p = _fma(p, r, 1.0 / 720.0)
-    p = _fma(p, r, 1.0 / 120.0)
-    p = _fma(p, r, 1.0 / 24.0)
-    p = _fma(p, r, 1.0 / 6.0)
-    p = _fma(p, r, 0.5)
-    p = _fma(p, r, 1.0)
-    p = _fma(p, r, 1.0)
-    k = np.int64(kf)
-    k1 = k >> 1
-    k2 = k - k1
-    s1: float = _int_bits_as_float((k1 + 1023) << 52)
-    s2: float = _int_bits_as_float((k2 + 1023) << 52)
-    return p * s1 * s2
-
-
-@numba.njit(cache=True, inline="always", error_model="numpy")
-def vsigmoid_width(sigma_max: float, x: float) -> float:
-    """sigma_max / (1 + 19 exp(x)) (kernel.sigmoid_width), with :func:`vexp`."""
-    return sigma_max / (1.0 + SIGMOID_RATIO * vexp(x))
 
 
 # ---------------------------------------------------------------------------------------

@@ -22,12 +22,13 @@ compiler turns into vector instructions. What is computed per lane (docs/baselin
   the scalar draw does. At the tuned presets' sigma (about 18) that is most of a step.
 
 Exactness: every lane computes the scalar path's operations in the scalar path's order, and
-the few transcendental numbers come from the same libm calls as there (log n, the sigmoid of
-the ``-var`` widths, the grid draw's two neighbour ratios; one call per lane where needed,
-outside the vector loops; q2 = exp(-step^2 / sigma^2) is kept per lane while sigma does not
-change). So a run's trace (engagement, reward, action, parameter, beta, sigma) is the scalar
-path's bit for bit (tests/test_lockstep_bandits.py). Q-learning, which no UCB or TS rule
-reads, is computed for eps-greedy only.
+the few transcendental numbers come from the same functions as there: libm's log and sqrt,
+one call per lane where needed, outside the vector loops, and :func:`engagerl.vmath.vexp`
+for the sigmoid of the ``-var`` widths and the grid draw's two neighbour ratios (q2 =
+exp(-step^2 / sigma^2) is kept per lane while sigma does not change). So a run's trace
+(engagement, reward, action, parameter, beta, sigma) is the scalar path's bit for bit
+(tests/test_lockstep_bandits.py). Q-learning, which no UCB or TS rule reads, is computed for
+eps-greedy only.
 
 The loops over the arms and the features have constant lengths inside each compiled kernel
 (one per selection rule and task shape, made by :func:`_kernel` and cached on disk), so
@@ -74,7 +75,6 @@ from engagerl.kernel import (
     P_WINDOW,
     SIGMA_FLOOR,
     SIGMA_MAX_FRACTION,
-    SIGMOID_RATIO,
     TR_A,
     TR_BETA,
     TR_E,
@@ -82,6 +82,7 @@ from engagerl.kernel import (
     TR_R,
     TR_SIGMA,
     TR_THETA,
+    sigmoid_width,
 )
 from engagerl.lockstep import LANES, MAX_A, MAX_F, ROW, _scan_grid
 from engagerl.models import (
@@ -109,6 +110,7 @@ from engagerl.task import (
     reengagement,
     reward,
 )
+from engagerl.vmath import vexp
 
 RULES = (SEL_EPSILON, SEL_DUCB, SEL_SWUCB, SEL_DTS)
 """The selection rules covered."""
@@ -160,9 +162,9 @@ def _draw_grid_lanes(Z, buf, L, pmin, step, n_grid):
 
     Lane by lane the scalar draw's operations in its order: the nearest point and the two
     early exits (every weight zero; both neighbours negligible) for all lanes at once
-    (vectorised); for the lanes that go on, lane by lane, the neighbour ratios from libm's
-    exp and the weights and inverse CDF of ``lockstep._scan_grid``. ``buf`` (n_grid) is
-    scratch space.
+    (vectorised); for the lanes that go on, lane by lane, the neighbour ratios from
+    :func:`engagerl.vmath.vexp` and the weights and inverse CDF of
+    ``lockstep._scan_grid``. ``buf`` (n_grid) is scratch space.
 
     (Tried and not kept: the weights, the total and the inverse CDF as three passes over the
     grid for all lanes at once, each a vectorised lane loop per grid point, the lanes' own
@@ -189,27 +191,27 @@ def _draw_grid_lanes(Z, buf, L, pmin, step, n_grid):
         n_deep += 1 if peak < -700.0 else 0
     if n_deep > 0:  # rare: a lane whose every weight underflows draws the last point
         for ln in range(L):
-            if Z[R_PEAK, ln] < -700.0 and math.exp(Z[R_PEAK, ln]) == 0.0:
+            if Z[R_PEAK, ln] < -700.0 and vexp(Z[R_PEAK, ln]) == 0.0:
                 Z[R_J, ln] = n_grid - 1.0
                 n_slow -= 1 if Z[R_SLOW, ln] != 0.0 else 0
                 Z[R_SLOW, ln] = 0.0
     if n_slow == 0:
         return
-    # The lanes whose neighbours carry weight: the neighbour ratios from libm's exp, as in
+    # The lanes whose neighbours carry weight: the neighbour ratios from vexp, as in
     # the scalar draw (q2 kept while sigma is), and the weights and the inverse CDF.
     for ln in range(L):
         if Z[R_SLOW, ln] != 0.0:
             d0 = Z[R_D0, ln]
             inv2s2 = Z[R_INV2S2, ln]
-            right = math.exp(-(2.0 * d0 * step + step * step) * inv2s2)
+            right = vexp(-(2.0 * d0 * step + step * step) * inv2s2)
             if inv2s2 != Z[R_Q2KEY, ln]:
-                Z[R_Q2, ln] = math.exp(-2.0 * step * step * inv2s2)
+                Z[R_Q2, ln] = vexp(-2.0 * step * step * inv2s2)
                 Z[R_Q2KEY, ln] = inv2s2
             q2 = Z[R_Q2, ln]
             if right > 0.0:
                 left = q2 / right
             else:
-                left = math.exp((2.0 * d0 * step - step * step) * inv2s2)
+                left = vexp((2.0 * d0 * step - step * step) * inv2s2)
             Z[R_J, ln] = _scan_grid(buf, int(Z[R_J, ln]), right, left, q2, Z[R_U, ln], n_grid)
 
 
@@ -537,11 +539,9 @@ def _make_kernel(rule: int, n_actions: int, n_features: int):
                         Z[R_TMP, ln] = -Z[R_GAIN, ln] * (var if na > 0.0 else 0.0)
                         Z[R_BETA, ln] = 0.0
                         Z[R_SIGMA, ln] = max(Z[R_SIGMA_FIX, ln], SIGMA_FLOOR)
-                    if var_sigma:  # libm's exp, lane by lane (none below -746: exp is 0)
+                    if var_sigma:
                         for ln in range(L):
-                            x = Z[R_TMP, ln]
-                            ex = math.exp(x) if x > -746.0 else 0.0
-                            sg = sigma_max / (1.0 + SIGMOID_RATIO * ex)
+                            sg = sigmoid_width(sigma_max, Z[R_TMP, ln])
                             Z[R_SIGMA, ln] = max(sg, SIGMA_FLOOR)
                     # The parameter (Eq. 4), drawn on the grid.
                     for ln in range(L):

@@ -19,12 +19,11 @@ math.sqrt calls libm, whose errno branch kept every loop holding one scalar.
 
 Each lane computes exactly the scalar path's operations in the scalar path's order (the
 factor's entries, the maxima scanned row by row with the same strict comparison, the sums
-term by term), so the action values and the covariance are the scalar path's bit for bit
-as long as the decisions are; the one difference is the exponential (:func:`lockstep.vexp`,
-within 2 ulp of libm's) in the softmax and in the width sigma. Where the factorisation
-fails in a lane ((n + kappa) P not positive definite), that lane's mean and covariance are
-left as they are, as the scalar path's ``ok = False`` branch does; the lane's other
-numbers of that step are computed and dropped.
+term by term), and both paths take the softmax's and the width sigma's exponentials from
+:func:`engagerl.vmath.vexp`, so a run's numbers are the scalar path's bit for bit. Where the
+factorisation fails in a lane ((n + kappa) P not positive definite), that lane's mean and
+covariance are left as they are, as the scalar path's ``ok = False`` branch does; the lane's
+other numbers of that step are computed and dropped.
 
 What is not computed: Q-learning (its weights and TD error), which neither Kalman model
 reads in a batched run (the softmax is over the KTD values, sigma from their variance),
