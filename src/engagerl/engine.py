@@ -54,10 +54,11 @@ the choice never changes a result."""
 SCALAR_BELOW = 8
 """Under ``auto``, fewer runs than this of fixed, sigma2q, hybrid, meta or meta-2 (float64)
 take the scalar path: a lockstep block narrower than a vector computes its lanes one at a
-time, with the block's own overheads on top (R = 1 to 8 on the 2-core machine: the scalar
-path 1.1-1.3x faster for meta and fixed; from 8 runs, 8-lane blocks 1.9x faster). The
-Kalman models and the baselines stay on the lockstep path, which is faster for them at
-every size."""
+time, with the block's own overheads on top (2-core machine, 2 threads, R = 1 to 7: the
+scalar path 1.1-1.2x faster for meta and fixed; at R = 8 in one 8-lane block, meta 1.9x
+faster than the scalar path and fixed even with it, at R = 12 fixed 1.4x). The Kalman
+models and the baselines stay on the lockstep path, which is faster for them at every
+size."""
 
 # The time of a 16-lane block against an 8-lane one (meta, 2 threads: 3.2e7 agent-steps/s
 # in 8-lane blocks at R = 16, 4.2e7 in 16-lane blocks at R = 32): in units of 8 lanes.
