@@ -63,9 +63,8 @@ import math
 
 import numba
 import numpy as np
-from llvmlite import ir
 from numba.core import types
-from numba.extending import intrinsic, overload
+from numba.extending import overload
 
 from engagerl.kernel import (
     _LN_GRID_TINY,
@@ -142,7 +141,7 @@ from engagerl.task import (
     reengagement,
     reward,
 )
-from engagerl.vmath import vexp
+from engagerl.vmath import _fma, _int_bits_as_float, vexp
 
 LANES = 16
 """Runs per block (per thread at a time): four 256-bit vectors of float64 (measured on the
@@ -170,24 +169,6 @@ def supports(opts: np.ndarray, n_actions: int, n_features: int) -> bool:
 # twice the lanes to a vector register. The helpers below are chosen by the type of their
 # arguments (numba.extending.overload), so that one loop body serves both precisions: with
 # float64 arguments each is the float64 function above, unchanged.
-@intrinsic
-def _int32_bits_as_float32(typingctx, x):
-    """The 32 bits of an int32 read as a float32 (a bit cast, no conversion)."""
-    def codegen(context, builder, signature, args):
-        return builder.bitcast(args[0], ir.FloatType())
-    return types.float32(types.int32), codegen
-
-
-@intrinsic
-def _fma32(typingctx, a, b, c):
-    """a * b + c in float32, rounded once (llvm.fma.f32)."""
-    def codegen(context, builder, signature, args):
-        f = ir.FloatType()
-        fn = builder.module.declare_intrinsic("llvm.fma", [f], ir.FunctionType(f, [f, f, f]))
-        return builder.call(fn, args)
-    return types.float32(types.float32, types.float32, types.float32), codegen
-
-
 _F32 = np.float32
 _LOG2E_32 = _F32(1.4426950408889634)
 _LN2_HI_32 = _F32(0.693145751953125)  # 15 significant bits: n * hi is exact for |n| < 2^9
@@ -213,18 +194,19 @@ def vexp32(x):
     kf = (x * _LOG2E_32 + _SHIFTER_32) - _SHIFTER_32
     r = (x - kf * _LN2_HI_32) - kf * _LN2_LO_32
     c = _TAYLOR_32
-    p = _fma32(c[7], r, c[6])
-    p = _fma32(p, r, c[5])
-    p = _fma32(p, r, c[4])
-    p = _fma32(p, r, c[3])
-    p = _fma32(p, r, c[2])
-    p = _fma32(p, r, c[1])
-    p = _fma32(p, r, c[0])
+    p = _fma(c[7], r, c[6])
+    p = _fma(p, r, c[5])
+    p = _fma(p, r, c[4])
+    p = _fma(p, r, c[3])
+    p = _fma(p, r, c[2])
+    p = _fma(p, r, c[1])
+    p = _fma(p, r, c[0])
     k = np.int32(kf)
     k1 = k >> np.int32(1)
     k2 = k - k1
-    s1 = _int32_bits_as_float32((k1 + np.int32(127)) << np.int32(23))
-    s2 = _int32_bits_as_float32((k2 + np.int32(127)) << np.int32(23))
+    # (numba widens int32 arithmetic to int64: the exponent fields as int32 again)
+    s1 = _int_bits_as_float(np.int32((k1 + np.int32(127)) << np.int32(23)))
+    s2 = _int_bits_as_float(np.int32((k2 + np.int32(127)) << np.int32(23)))
     return p * s1 * s2
 
 

@@ -17,24 +17,37 @@ from llvmlite import ir
 from numba.core import types
 from numba.extending import intrinsic
 
+# The two float types the kernels compute in, with their LLVM types and the integer of
+# their width.
+_LLVM_FLOAT = {types.float64: ir.DoubleType(), types.float32: ir.FloatType()}
+_BITS_FLOAT = {types.int64: types.float64, types.int32: types.float32}
+
 
 @intrinsic
 def _int_bits_as_float(typingctx, x):
-    """The 64 bits of an int64 read as a float64 (a bit cast, no conversion)."""
+    """The bits of an int64 (int32) read as a float64 (float32): a bit cast, no conversion."""
+    ft = _BITS_FLOAT.get(x)
+    if ft is None:
+        return None
+
     def codegen(context, builder, signature, args):
-        return builder.bitcast(args[0], ir.DoubleType())
-    return types.float64(types.int64), codegen
+        return builder.bitcast(args[0], _LLVM_FLOAT[ft])
+    return ft(x), codegen
 
 
 @intrinsic
 def _fma(typingctx, a, b, c):
-    """a * b + c rounded once (llvm.fma: one instruction where the CPU has FMA, and it
-    vectorises; the same bits in a vector lane as in a scalar one)."""
+    """a * b + c rounded once, in float64 or float32 (all three of one type; llvm.fma: one
+    instruction where the CPU has FMA, and it vectorises; the same bits in a vector lane as
+    in a scalar one)."""
+    if not (a == b == c and a in _LLVM_FLOAT):
+        return None
+
     def codegen(context, builder, signature, args):
-        d = ir.DoubleType()
+        d = _LLVM_FLOAT[a]
         fn = builder.module.declare_intrinsic("llvm.fma", [d], ir.FunctionType(d, [d, d, d]))
         return builder.call(fn, args)
-    return types.float64(types.float64, types.float64, types.float64), codegen
+    return a(a, a, a), codegen
 
 
 _LOG2E = 1.4426950408889634
