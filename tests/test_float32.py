@@ -76,30 +76,44 @@ def _helpers64(x, y, z):
     return (lockstep._fexp(x), lockstep._sigmoid_width(y, x), lockstep._reward(x, y, y, x, y))
 
 
-@numba.njit(cache=False)  # not cached: it inlines lockstep's scans, whose edits a cache misses
+@numba.njit(cache=False)  # not cached: it inlines kernel.scan_grid, whose edits a cache misses
 def _scan_both(j0, right, left, q2, u, n_grid):
-    """Each case's draw by the float32 scan (pairs and bisection) and by the float64 one (one
-    point at a time) on the same numbers."""
+    """Each case's draw by the shared scan (kernel.scan_grid: pairs and bisection) in float32
+    and in float64, on the same numbers."""
     n = j0.size
     out32 = np.empty(n, dtype=np.int64)
     out64 = np.empty(n, dtype=np.int64)
-    buf32 = np.empty(2 * n_grid + 2, dtype=np.float32)
+    buf32 = np.empty(n_grid, dtype=np.float32)
     buf64 = np.empty(n_grid)
     for i in range(n):
-        out32[i] = lockstep._scan_grid32(buf32, j0[i], np.float32(right[i]),
-                                         np.float32(left[i]), np.float32(q2[i]),
-                                         np.float32(u[i]), n_grid)
-        out64[i] = lockstep._scan_grid(buf64, j0[i], right[i], left[i], q2[i], u[i], n_grid)
+        out32[i] = kernel.scan_grid(buf32, 0, j0[i], np.float32(right[i]), np.float32(left[i]),
+                                    np.float32(q2[i]), np.float32(u[i]), n_grid,
+                                    np.float32(kernel.GRID_TINY))
+        out64[i] = kernel.scan_grid(buf64, 0, j0[i], right[i], left[i], q2[i], u[i], n_grid,
+                                    kernel.GRID_TINY)
     return out32, out64
 
 
+def _inverse_cdf(center, sigma, u, grid):
+    """The grid draw by its definition, in NumPy: the first point whose cumulative weight
+    exp(-(x - center)^2 / (2 sigma^2)), normalised, reaches u; weights below 1e-20 of the
+    nearest point's left out (a point of no weight is never drawn)."""
+    d = grid[None, :] - center[:, None]
+    j0 = np.argmin(np.abs(d), axis=1)
+    logw = -(d * d - d[np.arange(d.shape[0]), j0][:, None] ** 2) / (2.0 * sigma[:, None] ** 2)
+    w = np.where(logw >= math.log(1e-20), np.exp(logw), 0.0)
+    c = np.cumsum(w, axis=1)
+    return ((c < (u * c[:, -1])[:, None]) | (c == 0.0)).sum(axis=1)  # (u = 0: the first weighed)
+
+
 def test_float32_grid_scan_draws_the_float64_scans_point():
-    """The float32 draw of a lane whose weights spread builds them two at a time and bisects
-    their sums; on the same centre, width and uniform it lands where the float64 scan does,
-    but where u * total falls within float32 rounding of a cumulative weight (then on a
-    neighbour). An off-by-one in either bisection, a pair advanced by the wrong ratio or a
-    side cut short moves many draws (a quarter of the uniforms in each tail, where the far
-    points are drawn)."""
+    """The shared scan builds each side's weights two at a time and bisects their sums. In
+    float64 it draws the point of the inverse CDF itself (NumPy, from the centre and width)
+    in all but cases where u lands within rounding of a boundary; in float32 it lands on the
+    same point but where u * total falls within float32 rounding of a cumulative weight
+    (then on a neighbour). An off-by-one in either bisection, a pair advanced by the wrong
+    ratio or a side cut short moves many draws (a quarter of the uniforms in each tail,
+    where the far points are drawn)."""
     rng = np.random.default_rng(11)
     n, n_grid, pmin, step = 40_000, 41, -100.0, 5.0
     sigma = np.where(rng.random(n) < 0.5, rng.uniform(0.5, 4.0, n), rng.uniform(4.0, 20.0, n))
@@ -116,12 +130,31 @@ def test_float32_grid_scan_draws_the_float64_scans_point():
     k[n // 2: 3 * n // 4] = rng.integers(0, 2**10, n // 4)  # the tails: the far points
     k[3 * n // 4:] = 2**24 - 1 - rng.integers(0, 2**10, n - 3 * n // 4)
     u = (k * 2.0**-24).astype(np.float32)
-    got, want = _scan_both(j0, right.astype(np.float64), left.astype(np.float64),
-                           q2.astype(np.float64), u.astype(np.float64), n_grid)
+    got, got64 = _scan_both(j0, right.astype(np.float64), left.astype(np.float64),
+                            q2.astype(np.float64), u.astype(np.float64), n_grid)
+    want = _inverse_cdf(center, sigma, u.astype(np.float64), pmin + step * np.arange(n_grid))
+    # float64 (from float32-rounded ratios, so not the centre's exact weights): measured 0
+    # of the 40 000 off the definition's point
+    assert (got64 != want).mean() < 1e-3, (got64 != want).mean()
     off = np.abs(got - want)
     assert off.max() <= 1
     assert (off > 0).mean() < 1e-3, (off > 0).mean()
     assert (got != j0).mean() > 0.5  # the cases do reach past the nearest point
+
+
+def test_grid_scan_draws_the_last_point_for_nan_weights():
+    """A NaN width (a diverging meta-learner's) or centre makes every weight NaN: no point's
+    cumulative weight reaches u, and the draw is the last point (as the scan of the original
+    gives), in both precisions."""
+    for ft in (np.float64, np.float32):
+        buf = np.empty(41, dtype=ft)
+        nan = ft(np.nan)
+        for j0 in (0, 20, 40):
+            got = kernel.scan_grid(buf, 0, j0, nan, nan, nan, ft(0.3), 41, ft(kernel.GRID_TINY))
+            assert got == 40, (ft, j0, got)
+    vec = np.zeros(41)
+    assert kernel.draw_grid(vec, 0, 3.0, np.nan, 0.3, -100.0, 5.0, 41) == 40
+    assert kernel.draw_grid(vec, 0, np.nan, 10.0, 0.3, -100.0, 5.0, 41) == 40
 
 
 def test_helpers_are_chosen_by_type():

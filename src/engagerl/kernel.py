@@ -377,8 +377,9 @@ def draw_grid(vec, off, center, sigma, u, pmin, step, n_grid):
     The original's inverse-CDF draw: the first point whose cumulative (normalised) weight
     reaches u. The weights are built outwards from the point nearest the centre with the
     neighbour ratios of a Gaussian (two exponentials in all) and stop where they fall below
-    1e-20 of the peak; when every weight underflows to zero the draw is the last point, as
-    in the original. ``vec[off:off + n_grid]`` is scratch space.
+    1e-20 of the peak (:func:`scan_grid`, which every path shares); when every weight
+    underflows to zero the draw is the last point, as in the original.
+    ``vec[off:off + n_grid]`` is scratch space.
     """
     j0 = int(math.floor((center - pmin) / step + 0.5))
     if j0 < 0:
@@ -395,37 +396,86 @@ def draw_grid(vec, off, center, sigma, u, pmin, step, n_grid):
         return j0
     right = vexp(-(2.0 * d0 * step + step * step) * inv2s2)  # w[j0+1] / w[j0]
     q2 = vexp(-2.0 * step * step * inv2s2)
-    vec[off + j0] = 1.0
-    total = 1.0
-    hi = j0
-    ratio = right
-    w = 1.0
-    for j in range(j0 + 1, n_grid):
-        w *= ratio
-        if w < GRID_TINY:
+    left = q2 / right if right > 0.0 else vexp((2.0 * d0 * step - step * step) * inv2s2)
+    return scan_grid(vec, off, j0, right, left, q2, u, n_grid, GRID_TINY)
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _side_sums(buf, at, side, n, ratio, q2, tiny):
+    """One side of the nearest point j0 (``side`` +1: right, -1: left): its weights outwards,
+    w_k = w_(k-1) ratio q2^(k-1) (w_0 = 1), until the first below ``tiny`` or n of them;
+    ``buf[at + side k]`` = the sum of the first k. Two points a step, each from the one two
+    before (w_(k+2) = w_k ratio^2 q2^(2k+1)), so that the multiplications form two chains.
+    Returns (the count, their sum). In the type of its arguments (float64 or float32)."""
+    q4 = (q2 * q2) * (q2 * q2)
+    wa = ratio  # w_1
+    wb = ratio * (ratio * q2)  # w_2
+    pa = (ratio * ratio) * (q2 * (q2 * q2))  # w_3 / w_1
+    pb = pa * (q2 * q2)  # w_4 / w_2
+    total = tiny - tiny
+    k = 0
+    while k < n:
+        if wa < tiny:
             break
-        vec[off + j] = w
-        total += w
-        hi = j
-        ratio *= q2
-    lo = j0
-    ratio = q2 / right if right > 0.0 else vexp((2.0 * d0 * step - step * step) * inv2s2)
-    w = 1.0
-    for j in range(j0 - 1, -1, -1):
-        w *= ratio
-        if w < GRID_TINY:
+        total += wa
+        k += 1
+        buf[at + side * k] = total
+        if k >= n or wb < tiny:
             break
-        vec[off + j] = w
-        total += w
-        lo = j
-        ratio *= q2
-    target = u * total
-    c = 0.0
-    for j in range(lo, hi + 1):
-        c += vec[off + j]
-        if c >= target:
-            return j
-    return hi
+        total += wb
+        k += 1
+        buf[at + side * k] = total
+        wa *= pa
+        wb *= pb
+        pa *= q4
+        pb *= q4
+    return k, total
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def scan_grid(buf, off, j0, right, left, q2, u, n_grid, tiny):
+    """The grid draw after its exponentials, on every path and in both precisions: the first
+    grid point whose cumulative weight (in grid order, normalised) reaches u.
+
+    The weights (relative to w[j0] = 1) run outwards from j0 with the neighbour ratios
+    ``right`` and ``left``, each step times q2, until the first below ``tiny`` on each side
+    (:func:`_side_sums`). Each side's sums outwards are kept in ``buf[off + j0 +- k]`` (the
+    n_grid slots from ``off``), and the point is found by bisecting them: a few steps,
+    where a scan from the left end takes one a point (41 for sigma near its largest). All
+    numbers are in the type of the arguments (float64 or float32; ``tiny`` GRID_TINY in it).
+    NaN weights (from a NaN width, as a diverging meta-learner gives) draw the last point,
+    as a scan that never reaches u does.
+    """
+    one = tiny / tiny
+    at = off + j0
+    buf[at] = tiny - tiny  # the empty sum, of both sides
+    nl, sl = _side_sums(buf, at, -1, j0, left, q2, tiny)
+    nr, sr = _side_sums(buf, at, 1, n_grid - 1 - j0, right, q2, tiny)
+    target = u * ((sl + one) + sr)
+    if target != target:  # NaN weights (a NaN width or centre): no point reaches it
+        return n_grid - 1
+    if target <= sl and nl > 0:
+        # left of j0: the point j0 - k whose weights from the left end to it first reach
+        # the target, i.e. the largest m = k - 1 with (left sum up to m) <= sl - target
+        x = sl - target
+        m = 0
+        n = nl
+        while n > 1:
+            half = n >> 1
+            m = m + half if buf[at - m - half] <= x else m
+            n -= half
+        return j0 - m - 1
+    if target <= sl + one:
+        return j0
+    # right of j0: the smallest k with (right sum up to k) >= target - (sl + 1), else the last
+    y = target - (sl + one)
+    m = 0
+    n = nr + 1
+    while n > 1:
+        half = n >> 1
+        m = m + half if buf[at + m + half] < y else m
+        n -= half
+    return j0 + min(m + 1, nr)
 
 
 @numba.njit(cache=True)

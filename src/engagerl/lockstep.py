@@ -48,11 +48,11 @@ are the float64 functions, so the float64 path is the same code and gives the sa
 The uniforms come from the same SplitMix64 streams, the top 24 bits of each draw times
 2^-24; the softmax subtracts the largest capped logit (float32's exp overflows past 88.7),
 which gives float64's probabilities; a run's sums of engagement and reward are float64.
-A lane whose grid weights spread draws its point by :func:`_scan_grid32`: each side's
-weights two at a time (two chains of multiplications, not one) and a bisection of their
-sums, where the float64 scan adds and compares one point at a time (up to 41 for a lane
-with sigma near its largest, 17 % of lane-steps for ``meta`` at its tuned setting); the same
-distribution, with float32's rounding in other places. The runs are the float64 runs until
+A lane whose grid weights spread draws its point by :func:`engagerl.kernel.scan_grid`, the
+scalar path's own, here in float32: each side's weights two at a time (two chains of
+multiplications) and a bisection of their sums (up to 41 points weigh for a lane with sigma
+near its largest, 17 % of lane-steps for ``meta`` at its tuned setting); the same
+distribution as float64's, with float32's rounding. The runs are the float64 runs until
 float32 rounding moves a draw across a boundary, and the statistics agree with float64's
 within sampling error (docs/sweeps.md#float32, tests/test_float32.py).
 """
@@ -109,6 +109,7 @@ from engagerl.kernel import (
     TR_THETA,
     meta_learn,
     saturation_point,
+    scan_grid,
     td_errors,
 )
 from engagerl.kernel import sigmoid_width as vsigmoid_width
@@ -390,45 +391,8 @@ def _draw_grid_block(Z, u, buf, L, pmin, step, n_grid):
             if not right > 0.0:  # w[j0+1] underflowed: w[j0-1] / w[j0] directly
                 d0 = Z[R_D0, ln]
                 left = vexp((2.0 * d0 * step - step * step) * Z[R_W, ln])
-            Z[R_J, ln] = _scan_grid(buf, int(Z[R_J, ln]), right, left, Z[R_Q2, ln], u[ln],
-                                    n_grid)
-
-
-@numba.njit(cache=True, inline="always", error_model="numpy")
-def _scan_grid(buf, j0, right, left, q2, u, n_grid):
-    """kernel.draw_grid after its exponentials: weights outwards from j0 (ratios `right`,
-    `left`, each step times q2) until below GRID_TINY, then the inverse CDF at u."""
-    buf[j0] = 1.0
-    total = 1.0
-    hi = j0
-    ratio = right
-    w = 1.0
-    for j in range(j0 + 1, n_grid):
-        w *= ratio
-        if w < GRID_TINY:
-            break
-        buf[j] = w
-        total += w
-        hi = j
-        ratio *= q2
-    lo = j0
-    ratio = left
-    w = 1.0
-    for j in range(j0 - 1, -1, -1):
-        w *= ratio
-        if w < GRID_TINY:
-            break
-        buf[j] = w
-        total += w
-        lo = j
-        ratio *= q2
-    target = u * total
-    c = 0.0
-    for j in range(lo, hi + 1):
-        c += buf[j]
-        if c >= target:
-            return j
-    return hi
+            Z[R_J, ln] = scan_grid(buf, 0, int(Z[R_J, ln]), right, left, Z[R_Q2, ln], u[ln],
+                                   n_grid, GRID_TINY)
 
 
 _GRID_TINY_32 = _F32(GRID_TINY)
@@ -487,78 +451,8 @@ def _draw_grid_block32(Z, u, buf, L, pmin, step, n_grid):
         Z[R_Q2, ln] = vexp32(-two * step * step * inv2s2)
     for ln in range(L):
         if Z[R_SLOW, ln] != zero:
-            Z[R_J, ln] = _scan_grid32(buf, int(Z[R_J, ln]), Z[R_RAT, ln], Z[R_LRAT, ln],
-                                      Z[R_Q2, ln], u[ln], n_grid)
-
-
-@numba.njit(cache=True, inline="always", error_model="numpy")
-def _side_sums32(buf, off, n, ratio, q2):
-    """One side of j0 (float32): its weights outwards, w_k = w_(k-1) ratio q2^(k-1), until the
-    first below GRID_TINY or n of them; buf[off + k] = the sum of the first k (buf[off] = 0).
-    Two points a step, each from the one two before (w_(k+2) = w_k ratio^2 q2^(2k+1)), so
-    that the multiplications form two chains. Returns (the count, their sum)."""
-    zero = _F32(0.0)
-    q4 = (q2 * q2) * (q2 * q2)
-    wa = ratio  # w_1
-    wb = ratio * (ratio * q2)  # w_2
-    rr = ratio * ratio
-    pa = rr * (q2 * (q2 * q2))  # w_3 / w_1
-    pb = pa * (q2 * q2)  # w_4 / w_2
-    buf[off] = zero
-    total = zero
-    k = 0
-    while k < n:
-        if wa < _GRID_TINY_32:
-            break
-        total += wa
-        buf[off + k + 1] = total
-        k += 1
-        if k >= n or wb < _GRID_TINY_32:
-            break
-        total += wb
-        buf[off + k + 1] = total
-        k += 1
-        wa *= pa
-        wb *= pb
-        pa *= q4
-        pb *= q4
-    return k, total
-
-
-@numba.njit(cache=True, inline="always", error_model="numpy")
-def _scan_grid32(buf, j0, right, left, q2, u, n_grid):
-    """:func:`_scan_grid` in float32: the same weights up to rounding (each side's by
-    :func:`_side_sums32`, whose sums outwards are kept: left in buf[0..], right in
-    buf[n_grid + 1..]), and the first point whose cumulative weight in grid order reaches
-    u * total found by bisecting those sums (a few steps, where a scan from the left end
-    takes one a point: about 40 for a lane with sigma near its largest)."""
-    one = _F32(1.0)
-    off = n_grid + 1
-    nl, sl = _side_sums32(buf, 0, j0, left, q2)
-    nr, sr = _side_sums32(buf, off, n_grid - 1 - j0, right, q2)
-    target = u * ((sl + one) + sr)
-    if target <= sl and nl > 0:
-        # the point j0 - k whose weights from the left end to it first reach the target:
-        # the largest m = k - 1 with (left sum up to m) <= sl - target
-        x = sl - target
-        m = 0
-        n = nl
-        while n > 1:
-            half = n >> 1
-            m = m + half if buf[m + half] <= x else m
-            n -= half
-        return j0 - m - 1
-    if target <= sl + one:
-        return j0
-    # right of j0: the smallest k with (right sum up to k) >= target - (sl + 1), else the last
-    y = target - (sl + one)
-    m = 0
-    n = nr + 1
-    while n > 1:
-        half = n >> 1
-        m = m + half if buf[off + m + half] < y else m
-        n -= half
-    return j0 + min(m + 1, nr)
+            Z[R_J, ln] = scan_grid(buf, 0, int(Z[R_J, ln]), Z[R_RAT, ln], Z[R_LRAT, ln],
+                                   Z[R_Q2, ln], u[ln], n_grid, _GRID_TINY_32)
 
 
 def _draw_grid(Z, u, buf, L, pmin, step, n_grid):  # pragma: no cover - typed by its overload
@@ -667,7 +561,7 @@ def _block_loop(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s_val, 
         key = np.empty(ROW, dtype=np.uint64)
         u = np.empty(ROW, dtype=ft)
         h_tab = np.empty(n_grid, dtype=ft)
-        buf = np.empty(2 * n_grid + 2, dtype=ft)
+        buf = np.empty(n_grid, dtype=ft)
         mu_tab = np.nan
         # Per-run parameters (a short last block repeats its last run).
         for ln in range(L):

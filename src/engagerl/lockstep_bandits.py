@@ -18,7 +18,7 @@ compiler turns into vector instructions. What is computed per lane (docs/baselin
   greedy ones otherwise (the words a lane uses are selected, not branched on);
 * the grid draw of the parameter (kernel.draw_grid): the nearest point and the cases that
   need no weights for all lanes at once; a lane whose neighbours carry weight (sigma off its
-  floor) builds its weights and finds its point lane by lane (``lockstep._scan_grid``), as
+  floor) builds its weights and finds its point lane by lane (``kernel.scan_grid``), as
   the scalar draw does. At the tuned presets' sigma (about 18) that is most of a step.
 
 Exactness: every lane computes the scalar path's operations in the scalar path's order, and
@@ -51,6 +51,7 @@ import numpy as np
 
 from engagerl.kernel import (
     _LN_GRID_TINY,
+    GRID_TINY,
     N_TRACE,
     O_CACLA,
     O_CONTINUOUS,
@@ -82,9 +83,10 @@ from engagerl.kernel import (
     TR_R,
     TR_SIGMA,
     TR_THETA,
+    scan_grid,
     sigmoid_width,
 )
-from engagerl.lockstep import LANES, MAX_A, MAX_F, ROW, _scan_grid
+from engagerl.lockstep import LANES, MAX_A, MAX_F, ROW
 from engagerl.models import (
     S_ARM_VAR,
     S_EPSILON,
@@ -164,7 +166,7 @@ def _draw_grid_lanes(Z, buf, L, pmin, step, n_grid):
     early exits (every weight zero; both neighbours negligible) for all lanes at once
     (vectorised); for the lanes that go on, lane by lane, the neighbour ratios from
     :func:`engagerl.vmath.vexp` and the weights and inverse CDF of
-    ``lockstep._scan_grid``. ``buf`` (n_grid) is scratch space.
+    ``kernel.scan_grid``. ``buf`` (n_grid) is scratch space.
 
     (Tried and not kept: the weights, the total and the inverse CDF as three passes over the
     grid for all lanes at once, each a vectorised lane loop per grid point, the lanes' own
@@ -212,7 +214,8 @@ def _draw_grid_lanes(Z, buf, L, pmin, step, n_grid):
                 left = q2 / right
             else:
                 left = vexp((2.0 * d0 * step - step * step) * inv2s2)
-            Z[R_J, ln] = _scan_grid(buf, int(Z[R_J, ln]), right, left, q2, Z[R_U, ln], n_grid)
+            Z[R_J, ln] = scan_grid(buf, 0, int(Z[R_J, ln]), right, left, q2, Z[R_U, ln], n_grid,
+                                   GRID_TINY)
 
 
 # ---------------------------------------------------------------------------------------
