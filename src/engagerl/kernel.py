@@ -405,8 +405,11 @@ def _side_sums(buf, at, side, n, ratio, q2, tiny):
     """One side of the nearest point j0 (``side`` +1: right, -1: left): its weights outwards,
     w_k = w_(k-1) ratio q2^(k-1) (w_0 = 1), until the first below ``tiny`` or n of them;
     ``buf[at + side k]`` = the sum of the first k. Two points a step, each from the one two
-    before (w_(k+2) = w_k ratio^2 q2^(2k+1)), so that the multiplications form two chains.
-    Returns (the count, their sum). In the type of its arguments (float64 or float32)."""
+    before (w_(k+2) = w_k ratio^2 q2^(2k+1)), so that the multiplications form two chains,
+    and the pair's sum added to the sum before it (S_(k+2) = S_k + (w_(k+1) + w_(k+2)),
+    S_(k+1) = S_k + w_(k+1) beside it), so that the additions form a chain half as long;
+    the sums still never decrease. Returns (the count, their sum). In the type of its
+    arguments (float64 or float32)."""
     q4 = (q2 * q2) * (q2 * q2)
     wa = ratio  # w_1
     wb = ratio * (ratio * q2)  # w_2
@@ -417,13 +420,12 @@ def _side_sums(buf, at, side, n, ratio, q2, tiny):
     while k < n:
         if wa < tiny:
             break
-        total += wa
-        k += 1
-        buf[at + side * k] = total
-        if k >= n or wb < tiny:
-            break
-        total += wb
-        k += 1
+        odd = total + wa
+        buf[at + side * (k + 1)] = odd
+        if k + 1 >= n or wb < tiny:
+            return k + 1, odd
+        total += wa + wb
+        k += 2
         buf[at + side * k] = total
         wa *= pa
         wb *= pb
