@@ -449,8 +449,7 @@ def scan_grid(buf, off, j0, right, left, q2, u, n_grid, tiny):
     as a scan that never reaches u does.
     """
     one = tiny / tiny
-    at = off + j0
-    buf[at] = tiny - tiny  # the empty sum, of both sides
+    at = off + j0  # (the bisections read the sums of 1 or more points, never buf[at])
     nl, sl = _side_sums(buf, at, -1, j0, left, q2, tiny)
     nr, sr = _side_sums(buf, at, 1, n_grid - 1 - j0, right, q2, tiny)
     target = u * ((sl + one) + sr)
