@@ -210,7 +210,10 @@ def _kill_at_random(script, path, rng):
         assert proc.stdout.readline() == "ready\n"
         time.sleep(rng.uniform(0.05, 0.4))
         os.kill(proc.pid, signal.SIGKILL)
-        out, _ = proc.communicate(timeout=30)
+        # Through the same buffered reader as "ready": readline() may have read later lines
+        # into its buffer, which communicate(timeout=...) (os.read on the pipe) would skip.
+        out = proc.stdout.read()
+        proc.wait(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
