@@ -394,10 +394,30 @@ def draw_grid(vec, off, center, sigma, u, pmin, step, n_grid):
     # Both neighbours negligible (the common case once sigma is at its floor): no exp needed.
     if (step * step - 2.0 * abs(d0) * step) * inv2s2 > _LN_GRID_TINY:
         return j0
-    right = vexp(-(2.0 * d0 * step + step * step) * inv2s2)  # w[j0+1] / w[j0]
-    q2 = vexp(-2.0 * step * step * inv2s2)
-    left = q2 / right if right > 0.0 else vexp((2.0 * d0 * step - step * step) * inv2s2)
+    right = right_ratio(d0, step, inv2s2)
+    q2 = step_ratio(step, inv2s2)
+    left = left_ratio(right, q2, d0, step, inv2s2)
     return scan_grid(vec, off, j0, right, left, q2, u, n_grid, GRID_TINY)
+
+
+# The Gaussian's neighbour ratios on the grid, relative to the nearest point j0 (offset d0 =
+# x_j0 - centre, inv2s2 = 1 / (2 sigma^2)); every float64 path's draw takes them from here.
+@numba.njit(cache=True, inline="always")
+def right_ratio(d0, step, inv2s2):
+    """w[j0+1] / w[j0]."""
+    return vexp(-(2.0 * d0 * step + step * step) * inv2s2)
+
+
+@numba.njit(cache=True, inline="always")
+def step_ratio(step, inv2s2):
+    """q2: by how much each further step outwards shrinks the neighbour ratio."""
+    return vexp(-2.0 * step * step * inv2s2)
+
+
+@numba.njit(cache=True, inline="always")
+def left_ratio(right, q2, d0, step, inv2s2):
+    """w[j0-1] / w[j0]: q2 / right, or its own exponential where right underflowed."""
+    return q2 / right if right > 0.0 else vexp((2.0 * d0 * step - step * step) * inv2s2)
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy")

@@ -107,9 +107,12 @@ from engagerl.kernel import (
     TR_R,
     TR_SIGMA,
     TR_THETA,
+    left_ratio,
     meta_learn,
+    right_ratio,
     saturation_point,
     scan_grid,
+    step_ratio,
     td_errors,
 )
 from engagerl.kernel import sigmoid_width as vsigmoid_width
@@ -377,22 +380,15 @@ def _draw_grid_block(Z, u, buf, L, pmin, step, n_grid):
     if n_slow == 0:
         return
     for ln in range(L):
-        d0 = Z[R_D0, ln]
-        inv2s2 = Z[R_W, ln]
-        right = vexp(-(2.0 * d0 * step + step * step) * inv2s2)  # w[j0+1] / w[j0]
-        qq = vexp(-2.0 * step * step * inv2s2)
-        Z[R_RAT, ln] = right
-        Z[R_LRAT, ln] = qq / right
-        Z[R_Q2, ln] = qq
+        Z[R_RAT, ln] = right_ratio(Z[R_D0, ln], step, Z[R_W, ln])
+        Z[R_Q2, ln] = step_ratio(step, Z[R_W, ln])
     for ln in range(L):
         if Z[R_SLOW, ln] != 0.0:
             right = Z[R_RAT, ln]
-            left = Z[R_LRAT, ln]
-            if not right > 0.0:  # w[j0+1] underflowed: w[j0-1] / w[j0] directly
-                d0 = Z[R_D0, ln]
-                left = vexp((2.0 * d0 * step - step * step) * Z[R_W, ln])
-            Z[R_J, ln] = scan_grid(buf, 0, int(Z[R_J, ln]), right, left, Z[R_Q2, ln], u[ln],
-                                   n_grid, GRID_TINY)
+            q2 = Z[R_Q2, ln]
+            left = left_ratio(right, q2, Z[R_D0, ln], step, Z[R_W, ln])
+            Z[R_J, ln] = scan_grid(buf, 0, int(Z[R_J, ln]), right, left, q2, u[ln], n_grid,
+                                   GRID_TINY)
 
 
 _GRID_TINY_32 = _F32(GRID_TINY)

@@ -83,8 +83,11 @@ from engagerl.kernel import (
     TR_R,
     TR_SIGMA,
     TR_THETA,
+    left_ratio,
+    right_ratio,
     scan_grid,
     sigmoid_width,
+    step_ratio,
 )
 from engagerl.lockstep import LANES, MAX_A, MAX_F, ROW
 from engagerl.models import (
@@ -205,15 +208,12 @@ def _draw_grid_lanes(Z, buf, L, pmin, step, n_grid):
         if Z[R_SLOW, ln] != 0.0:
             d0 = Z[R_D0, ln]
             inv2s2 = Z[R_INV2S2, ln]
-            right = vexp(-(2.0 * d0 * step + step * step) * inv2s2)
+            right = right_ratio(d0, step, inv2s2)
             if inv2s2 != Z[R_Q2KEY, ln]:
-                Z[R_Q2, ln] = vexp(-2.0 * step * step * inv2s2)
+                Z[R_Q2, ln] = step_ratio(step, inv2s2)
                 Z[R_Q2KEY, ln] = inv2s2
             q2 = Z[R_Q2, ln]
-            if right > 0.0:
-                left = q2 / right
-            else:
-                left = vexp((2.0 * d0 * step - step * step) * inv2s2)
+            left = left_ratio(right, q2, d0, step, inv2s2)
             Z[R_J, ln] = scan_grid(buf, 0, int(Z[R_J, ln]), right, left, q2, Z[R_U, ln], n_grid,
                                    GRID_TINY)
 
