@@ -142,6 +142,65 @@ def test_float32_grid_scan_draws_the_float64_scans_point():
     assert (got != j0).mean() > 0.5  # the cases do reach past the nearest point
 
 
+@pytest.mark.parametrize("ft", [np.float64, np.float32])
+def test_all_lanes_spread_draw_is_the_lane_by_lane_scan(ft):
+    """lockstep._spread_draw (every lane's grid at once, points written out, masks for where
+    the scan stops, counts for its bisections) draws exactly kernel.scan_grid's point in
+    every case: widths from the floor to the largest, centres on and off the grid, uniforms
+    in the tails and at 0, NaN weights, grids smaller than the 41 points it is written for,
+    blocks of 16 and 5 lanes, and lanes marked not spread keeping their nearest point. A
+    point masked one too early or late, a count compared with < for <=, or a side's end
+    taken from the other side moves draws here."""
+    rng = np.random.default_rng(12)
+    tiny = ft(kernel.GRID_TINY)
+    for n_grid, L in ((41, 16), (41, 5), (21, 16), (2, 16), (1, 3)):
+        n = 8000 if n_grid == 41 else 800
+        pmin, step = 0.0, 200.0 / max(n_grid - 1, 1)
+        sigma = np.exp(rng.uniform(math.log(0.1), math.log(20.0), n))
+        sigma[: n // 4] = 20.0
+        center = rng.uniform(-40.0, 240.0, n)
+        j0 = np.clip(np.floor((center - pmin) / step + 0.5), 0, n_grid - 1).astype(np.int64)
+        d0 = pmin + j0 * step - center
+        inv2s2 = 1.0 / (2.0 * sigma * sigma)
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            right = np.exp(-(2.0 * d0 * step + step * step) * inv2s2)
+            q2 = np.exp(-2.0 * step * step * inv2s2)
+            left = np.exp((2.0 * d0 * step - step * step) * inv2s2)
+        u = rng.random(n)
+        u[::7] = rng.random(u[::7].size) * 1e-6  # the far left tail
+        u[1::7] = 1.0 - rng.random(u[1::7].size) * 1e-6  # the far right tail
+        u[2::97] = 0.0
+        right[3::101] = np.nan  # a NaN width's weights
+        left[3::101] = np.nan
+        q2[3::101] = np.nan
+        slow = rng.random(n) < 0.8
+        with np.errstate(over="ignore"):  # a far-off centre's ratio is inf in float32
+            right, left, q2, u = (x.astype(ft) for x in (right, left, q2, u))
+        buf = np.empty(n_grid, dtype=ft)
+        flat = np.zeros(lockstep.G_ROWS * lockstep.GW, dtype=ft)
+        G = flat.reshape(lockstep.G_ROWS, lockstep.GW)  # a view: rows of GW columns
+        W = lockstep.ROW
+        for i0 in range(0, n - L + 1, L):
+            sl = slice(i0, i0 + L)
+            G[lockstep.V_RAT, :L] = right[sl]
+            G[lockstep.V_RAT, W:W + L] = left[sl]
+            G[lockstep.V_Q2, :L] = q2[sl]
+            G[lockstep.V_Q2, W:W + L] = q2[sl]
+            G[lockstep.V_CAP, :L] = n_grid - 1 - j0[sl]
+            G[lockstep.V_CAP, W:W + L] = j0[sl]
+            G[lockstep.V_LEFT, :W] = 0
+            G[lockstep.V_LEFT, W:] = 1
+            G[lockstep.G_J0, :L] = j0[sl]
+            G[lockstep.G_U, :L] = u[sl]
+            G[lockstep.G_SLOW, :L] = slow[sl]
+            lockstep._spread_draw(flat, L, tiny, ft(n_grid - 1))
+            for ln in range(L):
+                i = i0 + ln
+                want = (kernel.scan_grid(buf, 0, j0[i], right[i], left[i], q2[i], u[i],
+                                         n_grid, tiny) if slow[i] else j0[i])
+                assert G[lockstep.G_OUT, ln] == want, (n_grid, L, i, ft)
+
+
 def test_grid_scan_draws_the_last_point_for_nan_weights():
     """A NaN width (a diverging meta-learner's) or centre makes every weight NaN: no point's
     cumulative weight reaches u, and the draw is the last point (as the scan of the original

@@ -28,10 +28,11 @@ the learned action's sigma2_Q and output are taken by a chain of selects on regi
 starts from zero). Both were found in an instruction-level profile (perf on
 the compiled block loop), 12 % and 15 % of float32's time; the chain from a load was
 still 10 %.
-What stays scalar: a lane whose grid weights spread past the nearest point (sigma off its
-floor) builds its weights lane by lane, as the scalar draw does, after its two exponentials
-were taken for all lanes; that is most of what is left of a step for ``fixed`` and for
-random settings.
+The lanes whose grid weights spread past the nearest point (sigma off its floor) are drawn
+together when there are at least SPREAD_MIN of them (:func:`_spread_draw`: each side's points
+written out, so that the loop over the lanes is the only loop; grids of up to SPREAD_GRID
+points), else lane by lane, as the scalar draw does (``kernel.scan_grid``); both after
+their exponentials were taken for all lanes, and both give the same draws.
 
 Covered: the softmax models without KTD-Q (fixed, sigma2q, hybrid, meta, meta-2) on the
 grid, with the task's engagement reward, up to MAX_A actions and MAX_F non-zero features;
@@ -339,8 +340,166 @@ def record_lanes(trace, Z, i0, n, t):
         trace[TR_SIGMA, i0 + ln, col] = Z[R_SIGMA, ln]
 
 
+# ---------------------------------------------------------------------------------------
+# The spread lanes' grid draw, all lanes at once.
+SPREAD_GRID = 41
+"""Largest grid (points) the all-lanes spread draw covers (the TCDS task's 41); larger grids
+draw their spread lanes one at a time."""
+SPREAD_MIN = 8
+"""The spread draw takes a block's lanes together when at least this many are spread: it
+costs about as much whatever their number (every column of a block of 16), where the
+draw lane by lane costs about an eighth of that per spread lane (measured at sigma 20 on
+the TCDS grid: 47 ns a lane together, about 100 ns alone)."""
+_SPREAD_PAIRS = SPREAD_GRID // 2  # pairs of points per side: SPREAD_GRID - 1 points
+# The spread draw's scratch: rows of 2 ROW columns. Per side, column v < ROW is lane v's
+# right side and column ROW + v its left side ("side columns"); the per-lane rows use the
+# first ROW columns.
+(V_RAT, V_Q2, V_CAP, V_LEFT, V_T, V_N, V_THR, V_CNT, G_J0, G_U, G_SLOW, G_OUT) = range(12)
+V_S = 12
+G_ROWS = V_S + 2 * _SPREAD_PAIRS + 1
+GW = 2 * ROW
+"""The spread draw's scratch: G_ROWS rows of GW columns, flat (G_ROWS * GW floats in the
+block's precision): with the row length a constant and every loop of a constant length,
+the compiler proves the rows apart, as for the block's own rows (``ROW``)."""
+
+
+def _spread_source(pairs: int) -> str:
+    """Source of the all-lanes spread draw: :func:`engagerl.kernel.scan_grid` for every lane
+    at once, each side of each lane a column of G, the side's weights written out point by
+    point (``pairs`` pairs of points) so that the loop over the columns is the only loop
+    and vectorises.
+
+    Column by column the same numbers as scan_grid's side, in its order: the two chains of
+    weights from the neighbour ratio, each pair's sum added to the sum before it, the sums
+    ``S_k`` in rows V_S + k. Where scan_grid stops (the side's end, the first weight below
+    ``tiny``), the point and every one after it are masked out instead (its sum is not
+    taken, and it is not counted). Its bisections become counts of the sums on the near
+    side of the target (the sums never decrease, so the count is the point the bisection
+    finds: left, S_k <= sl - target; right, S_k < target - (sl + 1)); its branches become
+    selects. Exact: scan_grid's draw in every case, NaN weights included
+    (tests/test_float32.py).
+    """
+    lines = [
+        "def spread_draw(G, L, tiny, last):",
+        "    zero = tiny - tiny",
+        "    one = tiny / tiny",
+        "    for v in range(GW):",
+        "        q2 = G[(V_Q2) * GW + v]",
+        "        q4 = (q2 * q2) * (q2 * q2)",
+        "        r = G[(V_RAT) * GW + v]",
+        "        wa = r",
+        "        wb = r * (r * q2)",
+        "        pa = (r * r) * (q2 * (q2 * q2))",
+        "        pb = pa * (q2 * q2)",
+        "        cap = G[(V_CAP) * GW + v]",
+        "        t = zero",
+        "        n = zero",
+        "        on = one",
+        "        k = zero",
+    ]
+    for i in range(pairs):
+        lines += [
+            "        oka = (on != zero) & (k < cap) & (not (wa < tiny))",
+            "        okb = oka & (k + one < cap) & (not (wb < tiny))",
+            "        odd = t + wa",
+            "        even = t + (wa + wb)",
+            f"        G[(V_S + {2 * i + 1}) * GW + v] = odd",
+            f"        G[(V_S + {2 * i + 2}) * GW + v] = even",
+            "        t = even if okb else (odd if oka else t)",
+            "        n += (one if oka else zero) + (one if okb else zero)",
+            "        on = one if okb else zero",
+        ]
+        if i < pairs - 1:
+            lines += ["        wa *= pa", "        wb *= pb", "        pa *= q4",
+                      "        pb *= q4", "        k += one + one"]
+    lines += [
+        "        G[(V_T) * GW + v] = t",
+        "        G[(V_N) * GW + v] = n",
+        "    for ln in range(ROW):",
+        "        sl = G[(V_T) * GW + ROW + ln]",
+        "        target = G[(G_U) * GW + ln] * ((sl + one) + G[(V_T) * GW + ln])",
+        "        G[(V_THR) * GW + ln] = target - (sl + one)",
+        "        G[(V_THR) * GW + ROW + ln] = sl - target",
+        "    for v in range(GW):",
+        "        thr = G[(V_THR) * GW + v]",
+        "        n = G[(V_N) * GW + v]",
+        "        left = G[(V_LEFT) * GW + v] != zero",
+        "        c = zero",
+        "        k = one",
+    ]
+    for i in range(1, 2 * pairs + 1):
+        lines += [
+            f"        s = G[(V_S + {i}) * GW + v]",
+            "        c += one if (k <= n) & (((s <= thr) & left) | ((s < thr) & (not left))) "
+            "else zero",
+        ]
+        if i < 2 * pairs:
+            lines.append("        k += one")
+    lines += [
+        "        G[(V_CNT) * GW + v] = c",
+        "    for ln in range(ROW):",
+        "        sl = G[(V_T) * GW + ROW + ln]",
+        "        nl = G[(V_N) * GW + ROW + ln]",
+        "        nr = G[(V_N) * GW + ln]",
+        "        j0 = G[(G_J0) * GW + ln]",
+        "        target = G[(G_U) * GW + ln] * ((sl + one) + G[(V_T) * GW + ln])",
+        "        j = j0 + min(G[(V_CNT) * GW + ln] + one, nr)",
+        "        j = j0 if target <= sl + one else j",
+        "        jl = j0 - one - min(G[(V_CNT) * GW + ROW + ln], nl - one)",
+        "        j = jl if (target <= sl) & (nl > zero) else j",
+        "        j = last if target != target else j",
+        "        G[(G_OUT) * GW + ln] = j if G[(G_SLOW) * GW + ln] != zero else j0",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def _make_spread_draw(pairs: int):
+    names = {k: v for k, v in globals().items() if k.startswith(("V_", "G_"))}
+    names["ROW"] = ROW
+    names["GW"] = GW
+    exec(compile(_spread_source(pairs), f"<engagerl.lockstep spread draw, {pairs} pairs>",
+                 "exec"), names)
+    # A function of its own, not inlined into the block loop, whose compilation it slows.
+    # (Generated code has no source file to cache by; the callers' caches hold it.)
+    return numba.njit(error_model="numpy")(names["spread_draw"])
+
+
+_spread_draw = _make_spread_draw(_SPREAD_PAIRS)
+"""spread_draw(G, L, tiny, last): the grid index of every lane into G[G_OUT] (as a float),
+from each side column's ratio V_RAT (the right neighbour's for lane v, the left one's for
+ROW + v), q2 V_Q2 and number of points V_CAP, V_LEFT 1 in the left columns, the nearest
+point G_J0 and the uniform G_U; a lane whose G_SLOW is 0 keeps G_J0. ``tiny`` GRID_TINY
+and ``last`` n_grid - 1 in the precision of G. Covers grids of up to SPREAD_GRID points."""
+
+
 @numba.njit(cache=True, inline="always", error_model="numpy")
-def _draw_grid_block(Z, u, buf, L, pmin, step, n_grid):
+def _spread_lanes(Z, u, G, L, left_row, tiny, last):
+    """The block's spread lanes (Z[R_SLOW] != 0) drawn all at once by :func:`_spread_draw`:
+    its inputs copied into G (a separate array, so that the draw's loops read and write one
+    array's fixed rows), its draws copied back. ``left_row``: the row of Z holding each
+    lane's left ratio; ``tiny`` and ``last`` (n_grid - 1) in the precision of Z."""
+    zero = tiny - tiny
+    one = tiny / tiny
+    for ln in range(L):
+        j0 = Z[R_J, ln]
+        G[V_RAT * GW + ln] = Z[R_RAT, ln]
+        G[V_RAT * GW + ROW + ln] = Z[left_row, ln]
+        G[V_Q2 * GW + ln] = Z[R_Q2, ln]
+        G[V_Q2 * GW + ROW + ln] = Z[R_Q2, ln]
+        G[V_CAP * GW + ln] = last - j0
+        G[V_CAP * GW + ROW + ln] = j0
+        G[V_LEFT * GW + ln] = zero
+        G[V_LEFT * GW + ROW + ln] = one
+        G[G_J0 * GW + ln] = j0
+        G[G_U * GW + ln] = u[ln]
+        G[G_SLOW * GW + ln] = Z[R_SLOW, ln]
+    _spread_draw(G, L, tiny, last)
+    for ln in range(L):
+        Z[R_J, ln] = G[G_OUT * GW + ln]
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _draw_grid_block(Z, u, buf, G, L, pmin, step, n_grid):
     """kernel.draw_grid for every lane: the grid index into Z[R_J] (as a float).
 
     Lane by lane the same operations as the scalar draw. Its tests and exponentials are
@@ -348,8 +507,10 @@ def _draw_grid_block(Z, u, buf, L, pmin, step, n_grid):
     nearest point negligible) needs nothing more, and the rare ones (every weight zero, or
     the right neighbour's ratio zero) are taken lane by lane. A lane whose
     neighbours carry weight then builds its weights from the neighbour ratios and finds the
-    first cumulative weight reaching u (multiplications only, lane by lane: the lanes'
-    weights span different grid points). ``buf`` (n_grid) is scratch space.
+    first cumulative weight reaching u (``kernel.scan_grid``, lane by lane: the lanes'
+    weights span different grid points), or, where at least SPREAD_MIN lanes do and the
+    grid has at most SPREAD_GRID points, every lane at once with the same numbers
+    (:func:`_spread_lanes`). ``buf`` (n_grid) and ``G`` (G_ROWS * GW) are scratch space.
     """
     n_slow = 0
     n_deep = 0
@@ -382,6 +543,11 @@ def _draw_grid_block(Z, u, buf, L, pmin, step, n_grid):
     for ln in range(L):
         Z[R_RAT, ln] = right_ratio(Z[R_D0, ln], step, Z[R_W, ln])
         Z[R_Q2, ln] = step_ratio(step, Z[R_W, ln])
+    if n_grid <= SPREAD_GRID and n_slow >= SPREAD_MIN:
+        for ln in range(L):
+            Z[R_LRAT, ln] = left_ratio(Z[R_RAT, ln], Z[R_Q2, ln], Z[R_D0, ln], step, Z[R_W, ln])
+        _spread_lanes(Z, u, G, L, R_LRAT, GRID_TINY, float(n_grid - 1))
+        return
     for ln in range(L):
         if Z[R_SLOW, ln] != 0.0:
             right = Z[R_RAT, ln]
@@ -396,8 +562,8 @@ _LN_GRID_TINY_32 = _F32(_LN_GRID_TINY)
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy")
-def _draw_grid_block32(Z, u, buf, L, pmin, step, n_grid):
-    """:func:`_draw_grid_block` in float32 (Z, u, buf, pmin and step float32).
+def _draw_grid_block32(Z, u, buf, G, L, pmin, step, n_grid):
+    """:func:`_draw_grid_block` in float32 (Z, u, buf, G, pmin and step float32).
 
     The same steps, with two differences. The test for "every weight underflows" keeps
     float64's threshold (the nearest point's log-weight below about -745, taken with
@@ -445,24 +611,27 @@ def _draw_grid_block32(Z, u, buf, L, pmin, step, n_grid):
         Z[R_RAT, ln] = vexp32(-(two * d0 * step + step * step) * inv2s2)  # w[j0+1] / w[j0]
         Z[R_LRAT, ln] = vexp32((two * d0 * step - step * step) * inv2s2)  # w[j0-1] / w[j0]
         Z[R_Q2, ln] = vexp32(-two * step * step * inv2s2)
+    if n_grid <= SPREAD_GRID and n_slow >= SPREAD_MIN:
+        _spread_lanes(Z, u, G, L, R_LRAT, _GRID_TINY_32, last)
+        return
     for ln in range(L):
         if Z[R_SLOW, ln] != zero:
             Z[R_J, ln] = scan_grid(buf, 0, int(Z[R_J, ln]), Z[R_RAT, ln], Z[R_LRAT, ln],
                                    Z[R_Q2, ln], u[ln], n_grid, _GRID_TINY_32)
 
 
-def _draw_grid(Z, u, buf, L, pmin, step, n_grid):  # pragma: no cover - typed by its overload
+def _draw_grid(Z, u, buf, G, L, pmin, step, n_grid):  # pragma: no cover - typed by its overload
     raise NotImplementedError
 
 
 @overload(_draw_grid, inline="always")
-def _draw_grid_by_type(Z, u, buf, L, pmin, step, n_grid):
+def _draw_grid_by_type(Z, u, buf, G, L, pmin, step, n_grid):
     """The grid draw in the precision of Z."""
     if Z.dtype == types.float32:
-        return lambda Z, u, buf, L, pmin, step, n_grid: _draw_grid_block32(
-            Z, u, buf, L, pmin, step, n_grid)
-    return lambda Z, u, buf, L, pmin, step, n_grid: _draw_grid_block(
-        Z, u, buf, L, pmin, step, n_grid)
+        return lambda Z, u, buf, G, L, pmin, step, n_grid: _draw_grid_block32(
+            Z, u, buf, G, L, pmin, step, n_grid)
+    return lambda Z, u, buf, G, L, pmin, step, n_grid: _draw_grid_block(
+        Z, u, buf, G, L, pmin, step, n_grid)
 
 
 def _sums(Z):  # pragma: no cover - typed by its overload only
@@ -558,6 +727,7 @@ def _block_loop(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s_val, 
         u = np.empty(ROW, dtype=ft)
         h_tab = np.empty(n_grid, dtype=ft)
         buf = np.empty(n_grid, dtype=ft)
+        G = np.zeros(G_ROWS * GW, dtype=ft)
         mu_tab = np.nan
         # Per-run parameters (a short last block repeats its last run).
         for ln in range(L):
@@ -1055,7 +1225,7 @@ def _block_loop(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s_val, 
                 k1 = key[ln] + GOLDEN
                 key[ln] = k1
                 u[ln] = _unit(ft, mix64(k1))
-            _draw_grid(Z, u, buf, L, pmin_l, step_l, n_grid)
+            _draw_grid(Z, u, buf, G, L, pmin_l, step_l, n_grid)
             for ln in range(L):
                 Z[R_THETA, ln] = pmin_l + Z[R_J, ln] * step_l
             if record:

@@ -66,6 +66,8 @@ from engagerl.kernel import (
     SIGMA_MAX_FRACTION,
 )
 from engagerl.lockstep import (
+    G_ROWS,
+    GW,
     MAX_A,
     MAX_F,
     N_ROWS,
@@ -508,6 +510,7 @@ def simulate_lockstep_ktd(params, run_ids, seed, opts, tv, a_star, mu_star, s_id
         u = np.empty(ROW)
         h_tab = np.empty(n_grid)
         buf = np.empty(n_grid)
+        G = np.zeros(G_ROWS * GW)
         mu_tab = np.nan
         # Per-run parameters (a short last block repeats its last run); v = 0, P = I.
         for ln in range(L):
@@ -685,7 +688,7 @@ def simulate_lockstep_ktd(params, run_ids, seed, opts, tv, a_star, mu_star, s_id
                 k1 = key[ln] + GOLDEN
                 key[ln] = k1
                 u[ln] = to_unit(mix64(k1))
-            _draw_grid_block(Z, u, buf, L, pmin, step, n_grid)
+            _draw_grid_block(Z, u, buf, G, L, pmin, step, n_grid)
             for ln in range(L):
                 Z[R_THETA, ln] = pmin + Z[R_J, ln] * step
             if record:
