@@ -328,29 +328,39 @@ def test_a_worker_that_keeps_dying_stops_the_sweep_in_one_line(tmp_path):
 @pytest.mark.slow
 def test_worker_deaths_spread_over_a_sweep_do_not_abort_it(tmp_path):
     """Four deaths, each of a different moment's chunks: more than the old whole-sweep budget
-    of 3, within the per-chunk budget."""
+    of 3, within the per-chunk budget. A worker is killed once four chunks have finished
+    since the last kill, the last death has been noticed and every chunk it sent back has
+    finished (else a chunk run again by slow-starting workers can be in flight at every
+    death, and the sweep rightly gives up on it)."""
     import os
     import signal
 
     from engagerl.sweep.executors import LocalExecutor
 
-    spec = spec_of(LONG)
+    spec = spec_of(LONG.replace("samples = 160", "samples = 400"))  # 100 chunks
     ex = LocalExecutor(2)
     notes: list[str] = []
     ex.note = notes.append
     done = []
+    pending: set[tuple[int, int]] = set()  # chunks lost at the last death, not finished since
+    state = {"kills": 0, "seen": 0, "at": 0}  # workers killed; restarts seen; done at last kill
 
     def kill_every_fourth(unit, res, path):
         done.append(unit)
-        if len(done) % 4 == 0 and len(notes) < 4 and ex._pool is not None:
-            # A live worker (the pool may still list one killed a moment ago: with fast
-            # chunks the next kill can come before the pool has noticed the last death).
-            for pid in list(ex._pool._processes):
+        pending.discard((unit.start, unit.stop))
+        if state["seen"] < len(notes):  # the pool restarted: the chunks it runs again are in
+            state["seen"] = len(notes)  # flight now, submitted before any new one
+            pending.update((u.start, u.stop) for u in ex._inflight.values())
+        if (len(done) - state["at"] >= 4 and state["kills"] < 4 and len(notes) == state["kills"]
+                and not pending and ex._pool is not None):
+            for pid in list(ex._pool._processes):  # a live worker, if one has started
                 try:
                     os.kill(pid, signal.SIGKILL)
-                    break
                 except ProcessLookupError:
                     continue
+                state["kills"] += 1
+                state["at"] = len(done)
+                break
 
     report = run_sweep(spec, tmp_path / "o", executor=ex, progress=False,
                        on_chunk=kill_every_fourth)
