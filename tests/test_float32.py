@@ -193,7 +193,7 @@ def test_all_lanes_spread_draw_is_the_lane_by_lane_scan(ft):
             G[lockstep.G_J0, :L] = j0[sl]
             G[lockstep.G_U, :L] = u[sl]
             G[lockstep.G_SLOW, :L] = slow[sl]
-            lockstep._spread_draw(flat, L, tiny, ft(n_grid - 1))
+            lockstep._spread_draw(flat, tiny, ft(n_grid - 1))
             for ln in range(L):
                 i = i0 + ln
                 want = (kernel.scan_grid(buf, 0, j0[i], right[i], left[i], q2[i], u[i],

@@ -29,10 +29,11 @@ starts from zero). Both were found in an instruction-level profile (perf on
 the compiled block loop), 12 % and 15 % of float32's time; the chain from a load was
 still 10 %.
 The lanes whose grid weights spread past the nearest point (sigma off its floor) are drawn
-together when there are at least SPREAD_MIN of them (:func:`_spread_draw`: each side's points
-written out, so that the loop over the lanes is the only loop; grids of up to SPREAD_GRID
-points), else lane by lane, as the scalar draw does (``kernel.scan_grid``); both after
-their exponentials were taken for all lanes, and both give the same draws.
+together when there are at least SPREAD_MIN of them (:func:`spread_lanes`, for any block's
+rows: the Kalman models' and the baselines' blocks call it too; :func:`_spread_draw`: each
+side's points written out, so that the loop over the lanes is the only loop; grids of up
+to SPREAD_GRID points), else lane by lane, as the scalar draw does (``kernel.scan_grid``);
+both after their exponentials were taken for all lanes, and both give the same draws.
 
 Covered: the softmax models without KTD-Q (fixed, sigma2q, hybrid, meta, meta-2) on the
 grid, with the task's engagement reward, up to MAX_A actions and MAX_F non-zero features;
@@ -354,8 +355,8 @@ _SPREAD_PAIRS = SPREAD_GRID // 2  # pairs of points per side: SPREAD_GRID - 1 po
 # The spread draw's scratch: rows of 2 ROW columns. Per side, column v < ROW is lane v's
 # right side and column ROW + v its left side ("side columns"); the per-lane rows use the
 # first ROW columns.
-(V_RAT, V_Q2, V_CAP, V_LEFT, V_T, V_N, V_THR, V_CNT, G_J0, G_U, G_SLOW, G_OUT) = range(12)
-V_S = 12
+(V_RAT, V_Q2, V_CAP, V_LEFT, V_T, V_N, V_THR, V_CNT, G_J0, G_U, G_SLOW, G_OUT, G_TGT) = range(13)
+V_S = 13
 G_ROWS = V_S + 2 * _SPREAD_PAIRS + 1
 GW = 2 * ROW
 """The spread draw's scratch: G_ROWS rows of GW columns, flat (G_ROWS * GW floats in the
@@ -380,7 +381,7 @@ def _spread_source(pairs: int) -> str:
     (tests/test_float32.py).
     """
     lines = [
-        "def spread_draw(G, L, tiny, last):",
+        "def spread_draw(G, tiny, last):",
         "    zero = tiny - tiny",
         "    one = tiny / tiny",
         "    for v in range(GW):",
@@ -418,6 +419,7 @@ def _spread_source(pairs: int) -> str:
         "    for ln in range(ROW):",
         "        sl = G[(V_T) * GW + ROW + ln]",
         "        target = G[(G_U) * GW + ln] * ((sl + one) + G[(V_T) * GW + ln])",
+        "        G[(G_TGT) * GW + ln] = target",
         "        G[(V_THR) * GW + ln] = target - (sl + one)",
         "        G[(V_THR) * GW + ROW + ln] = sl - target",
         "    for v in range(GW):",
@@ -442,7 +444,7 @@ def _spread_source(pairs: int) -> str:
         "        nl = G[(V_N) * GW + ROW + ln]",
         "        nr = G[(V_N) * GW + ln]",
         "        j0 = G[(G_J0) * GW + ln]",
-        "        target = G[(G_U) * GW + ln] * ((sl + one) + G[(V_T) * GW + ln])",
+        "        target = G[(G_TGT) * GW + ln]",
         "        j = j0 + min(G[(V_CNT) * GW + ln] + one, nr)",
         "        j = j0 if target <= sl + one else j",
         "        jl = j0 - one - min(G[(V_CNT) * GW + ROW + ln], nl - one)",
@@ -465,37 +467,45 @@ def _make_spread_draw(pairs: int):
 
 
 _spread_draw = _make_spread_draw(_SPREAD_PAIRS)
-"""spread_draw(G, L, tiny, last): the grid index of every lane into G[G_OUT] (as a float),
+"""spread_draw(G, tiny, last): the grid index of every lane into G[G_OUT] (as a float),
 from each side column's ratio V_RAT (the right neighbour's for lane v, the left one's for
-ROW + v), q2 V_Q2 and number of points V_CAP, V_LEFT 1 in the left columns, the nearest
-point G_J0 and the uniform G_U; a lane whose G_SLOW is 0 keeps G_J0. ``tiny`` GRID_TINY
-and ``last`` n_grid - 1 in the precision of G. Covers grids of up to SPREAD_GRID points."""
+ROW + v), q2 V_Q2 and number of points V_CAP, V_LEFT 1 in the left columns (as
+:func:`init_spread_scratch` sets it), the nearest point G_J0 and the uniform G_U; a lane
+whose G_SLOW is 0 keeps G_J0. ``tiny`` GRID_TINY and ``last`` n_grid - 1 in the precision
+of G. Covers grids of up to SPREAD_GRID points."""
+
+
+@numba.njit(cache=True, inline="always")
+def init_spread_scratch(G):
+    """Make G (G_ROWS * GW zeros, float64 or float32) the spread draw's scratch: its V_LEFT
+    row marks the left side columns."""
+    for v in range(ROW):
+        G[V_LEFT * GW + ROW + v] = 1.0
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy")
-def _spread_lanes(Z, u, G, L, left_row, tiny, last):
-    """The block's spread lanes (Z[R_SLOW] != 0) drawn all at once by :func:`_spread_draw`:
-    its inputs copied into G (a separate array, so that the draw's loops read and write one
-    array's fixed rows), its draws copied back. ``left_row``: the row of Z holding each
-    lane's left ratio; ``tiny`` and ``last`` (n_grid - 1) in the precision of Z."""
-    zero = tiny - tiny
-    one = tiny / tiny
+def spread_lanes(Z, u, G, L, r_j, r_right, r_left, r_q2, r_slow, tiny, last):
+    """A block's spread lanes drawn all at once by :func:`_spread_draw`, for any layout of
+    the block's rows: lane ln's nearest point Z[r_j, ln] (where its draw goes), its
+    neighbour ratios Z[r_right, ln] and Z[r_left, ln], its q2 Z[r_q2, ln], whether it is
+    spread Z[r_slow, ln] (a lane that is not keeps its nearest point) and its uniform u[ln].
+    The inputs are copied into G (a separate array, prepared by :func:`init_spread_scratch`, so
+    that the draw's loops read and write one array's fixed rows), the draws back into Z.
+    ``tiny`` and ``last`` (n_grid - 1) are in the precision of Z."""
     for ln in range(L):
-        j0 = Z[R_J, ln]
-        G[V_RAT * GW + ln] = Z[R_RAT, ln]
-        G[V_RAT * GW + ROW + ln] = Z[left_row, ln]
-        G[V_Q2 * GW + ln] = Z[R_Q2, ln]
-        G[V_Q2 * GW + ROW + ln] = Z[R_Q2, ln]
+        j0 = Z[r_j, ln]
+        G[V_RAT * GW + ln] = Z[r_right, ln]
+        G[V_RAT * GW + ROW + ln] = Z[r_left, ln]
+        G[V_Q2 * GW + ln] = Z[r_q2, ln]
+        G[V_Q2 * GW + ROW + ln] = Z[r_q2, ln]
         G[V_CAP * GW + ln] = last - j0
         G[V_CAP * GW + ROW + ln] = j0
-        G[V_LEFT * GW + ln] = zero
-        G[V_LEFT * GW + ROW + ln] = one
         G[G_J0 * GW + ln] = j0
         G[G_U * GW + ln] = u[ln]
-        G[G_SLOW * GW + ln] = Z[R_SLOW, ln]
-    _spread_draw(G, L, tiny, last)
+        G[G_SLOW * GW + ln] = Z[r_slow, ln]
+    _spread_draw(G, tiny, last)
     for ln in range(L):
-        Z[R_J, ln] = G[G_OUT * GW + ln]
+        Z[r_j, ln] = G[G_OUT * GW + ln]
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy")
@@ -510,7 +520,7 @@ def _draw_grid_block(Z, u, buf, G, L, pmin, step, n_grid):
     first cumulative weight reaching u (``kernel.scan_grid``, lane by lane: the lanes'
     weights span different grid points), or, where at least SPREAD_MIN lanes do and the
     grid has at most SPREAD_GRID points, every lane at once with the same numbers
-    (:func:`_spread_lanes`). ``buf`` (n_grid) and ``G`` (G_ROWS * GW) are scratch space.
+    (:func:`spread_lanes`). ``buf`` (n_grid) and ``G`` (G_ROWS * GW) are scratch space.
     """
     n_slow = 0
     n_deep = 0
@@ -546,7 +556,8 @@ def _draw_grid_block(Z, u, buf, G, L, pmin, step, n_grid):
     if n_grid <= SPREAD_GRID and n_slow >= SPREAD_MIN:
         for ln in range(L):
             Z[R_LRAT, ln] = left_ratio(Z[R_RAT, ln], Z[R_Q2, ln], Z[R_D0, ln], step, Z[R_W, ln])
-        _spread_lanes(Z, u, G, L, R_LRAT, GRID_TINY, float(n_grid - 1))
+        spread_lanes(Z, u, G, L, R_J, R_RAT, R_LRAT, R_Q2, R_SLOW, GRID_TINY,
+                     float(n_grid - 1))
         return
     for ln in range(L):
         if Z[R_SLOW, ln] != 0.0:
@@ -612,7 +623,7 @@ def _draw_grid_block32(Z, u, buf, G, L, pmin, step, n_grid):
         Z[R_LRAT, ln] = vexp32((two * d0 * step - step * step) * inv2s2)  # w[j0-1] / w[j0]
         Z[R_Q2, ln] = vexp32(-two * step * step * inv2s2)
     if n_grid <= SPREAD_GRID and n_slow >= SPREAD_MIN:
-        _spread_lanes(Z, u, G, L, R_LRAT, _GRID_TINY_32, last)
+        spread_lanes(Z, u, G, L, R_J, R_RAT, R_LRAT, R_Q2, R_SLOW, _GRID_TINY_32, last)
         return
     for ln in range(L):
         if Z[R_SLOW, ln] != zero:
@@ -728,6 +739,7 @@ def _block_loop(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s_val, 
         h_tab = np.empty(n_grid, dtype=ft)
         buf = np.empty(n_grid, dtype=ft)
         G = np.zeros(G_ROWS * GW, dtype=ft)
+        init_spread_scratch(G)
         mu_tab = np.nan
         # Per-run parameters (a short last block repeats its last run).
         for ln in range(L):

@@ -17,9 +17,10 @@ compiler turns into vector instructions. What is computed per lane (docs/baselin
 * epsilon-greedy's explore-or-greedy choice and its uniform action and grid point, the
   greedy ones otherwise (the words a lane uses are selected, not branched on);
 * the grid draw of the parameter (kernel.draw_grid): the nearest point and the cases that
-  need no weights for all lanes at once; a lane whose neighbours carry weight (sigma off its
-  floor) builds its weights and finds its point lane by lane (``kernel.scan_grid``), as
-  the scalar draw does. At the tuned presets' sigma (about 18) that is most of a step.
+  need no weights for all lanes at once; the lanes whose neighbours carry weight (sigma off
+  its floor) build their weights and find their points all at once where 8 or more do
+  (:func:`engagerl.lockstep.spread_lanes`; at the tuned presets' sigma, about 18, every
+  lane does), else lane by lane (``kernel.scan_grid``), as the scalar draw does.
 
 Exactness: every lane computes the scalar path's operations in the scalar path's order, and
 the few transcendental numbers come from the same functions as there: libm's log and sqrt,
@@ -89,7 +90,18 @@ from engagerl.kernel import (
     sigmoid_width,
     step_ratio,
 )
-from engagerl.lockstep import LANES, MAX_A, MAX_F, ROW
+from engagerl.lockstep import (
+    G_ROWS,
+    GW,
+    LANES,
+    MAX_A,
+    MAX_F,
+    ROW,
+    SPREAD_GRID,
+    SPREAD_MIN,
+    init_spread_scratch,
+    spread_lanes,
+)
 from engagerl.models import (
     S_ARM_VAR,
     S_EPSILON,
@@ -140,8 +152,8 @@ def supports(opts: np.ndarray, n_actions: int, n_features: int) -> bool:
 (R_E, R_R, R_SUME, R_SUMR, R_A, R_J, R_THETA, R_SIGMA, R_BETA, R_CENTER, R_U, R_V,
  R_LOGN, R_EPS, R_AOLD, R_ROLD) = range(16)
 # The grid draw's per-lane numbers.
-(R_D0, R_INV2S2, R_PEAK, R_SLOW, R_RIGHT, R_LEFT, R_Q2, R_Q2KEY, R_GW, R_RATIO, R_ALIVE,
- R_TOTAL, R_HI, R_LO, R_CUM, R_FOUND) = range(16, 32)
+# (Rows 24-31 are unused.)
+(R_D0, R_INV2S2, R_PEAK, R_SLOW, R_RIGHT, R_LEFT, R_Q2, R_Q2KEY) = range(16, 24)
 # Per-run parameters.
 (R_GAMMA, R_ALPHA_Q, R_ALPHA_C, R_ALPHA_A, R_SIGMA_FIX, R_GAIN, R_EPS_MIN, R_EPS_DECAY,
  R_DISC, R_UCB_C, R_TS, R_WIN, R_LOGWIN) = range(32, 45)
@@ -161,7 +173,7 @@ N_ROWS = R_WA + MAX_A * MAX_F
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy")
-def _draw_grid_lanes(Z, buf, L, pmin, step, n_grid):
+def _draw_grid_lanes(Z, buf, G, L, pmin, step, n_grid):
     """kernel.draw_grid for every lane (centre Z[R_CENTER], width Z[R_SIGMA], uniform
     Z[R_U]): the grid index into Z[R_J] (as a float).
 
@@ -169,12 +181,11 @@ def _draw_grid_lanes(Z, buf, L, pmin, step, n_grid):
     early exits (every weight zero; both neighbours negligible) for all lanes at once
     (vectorised); for the lanes that go on, lane by lane, the neighbour ratios from
     :func:`engagerl.vmath.vexp` and the weights and inverse CDF of
-    ``kernel.scan_grid``. ``buf`` (n_grid) is scratch space.
-
-    (Tried and not kept: the weights, the total and the inverse CDF as three passes over the
-    grid for all lanes at once, each a vectorised lane loop per grid point, the lanes' own
-    orders kept by masks: the same draws, but 2x slower than lane by lane at sigma = 18.5,
-    each grid point's loop a chain of loads and stores through the block's rows.)
+    ``kernel.scan_grid``; or, where at least ``lockstep.SPREAD_MIN`` lanes go on and the
+    grid has at most ``lockstep.SPREAD_GRID`` points (the tuned presets' sigma of about 18
+    spreads every lane), the ratios for all lanes at once and the same draws for all lanes
+    at once (:func:`engagerl.lockstep.spread_lanes`). ``buf`` (n_grid) and ``G``
+    (``lockstep.G_ROWS * lockstep.GW``) are scratch space.
     """
     n_slow = 0
     n_deep = 0
@@ -201,6 +212,18 @@ def _draw_grid_lanes(Z, buf, L, pmin, step, n_grid):
                 n_slow -= 1 if Z[R_SLOW, ln] != 0.0 else 0
                 Z[R_SLOW, ln] = 0.0
     if n_slow == 0:
+        return
+    if n_grid <= SPREAD_GRID and n_slow >= SPREAD_MIN:
+        for ln in range(L):
+            inv2s2 = Z[R_INV2S2, ln]
+            Z[R_RIGHT, ln] = right_ratio(Z[R_D0, ln], step, inv2s2)
+            Z[R_Q2, ln] = step_ratio(step, inv2s2)  # (the kept q2 where sigma is unchanged)
+            Z[R_Q2KEY, ln] = inv2s2
+        for ln in range(L):
+            Z[R_LEFT, ln] = left_ratio(Z[R_RIGHT, ln], Z[R_Q2, ln], Z[R_D0, ln], step,
+                                       Z[R_INV2S2, ln])
+        spread_lanes(Z, Z[R_U], G, L, R_J, R_RIGHT, R_LEFT, R_Q2, R_SLOW, GRID_TINY,
+                     float(n_grid - 1))
         return
     # The lanes whose neighbours carry weight: the neighbour ratios from vexp, as in
     # the scalar draw (q2 kept while sigma is), and the weights and the inverse CDF.
@@ -260,6 +283,8 @@ def _make_kernel(rule: int, n_actions: int, n_features: int):
             i0 = b * L
             Z = np.zeros((N_ROWS, ROW))
             buf = np.empty(n_grid)
+            G = np.zeros(G_ROWS * GW)
+            init_spread_scratch(G)
             key = np.empty(ROW, dtype=np.uint64)
             key0 = np.empty(ROW, dtype=np.uint64)
             h_tab = np.empty(n_grid)
@@ -551,7 +576,7 @@ def _make_kernel(rule: int, n_actions: int, n_features: int):
                         k1 = key[ln] + GOLDEN
                         key[ln] = k1
                         Z[R_U, ln] = to_unit(mix64(k1))
-                    _draw_grid_lanes(Z, buf, L, pmin, step, n_grid)
+                    _draw_grid_lanes(Z, buf, G, L, pmin, step, n_grid)
                     for ln in range(L):
                         Z[R_THETA, ln] = pmin + Z[R_J, ln] * step
                 if record:
