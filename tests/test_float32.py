@@ -188,8 +188,6 @@ def test_all_lanes_spread_draw_is_the_lane_by_lane_scan(ft):
             G[lockstep.V_Q2, W:W + L] = q2[sl]
             G[lockstep.V_CAP, :L] = n_grid - 1 - j0[sl]
             G[lockstep.V_CAP, W:W + L] = j0[sl]
-            G[lockstep.V_LEFT, :W] = 0
-            G[lockstep.V_LEFT, W:] = 1
             G[lockstep.G_J0, :L] = j0[sl]
             G[lockstep.G_U, :L] = u[sl]
             G[lockstep.G_SLOW, :L] = slow[sl]

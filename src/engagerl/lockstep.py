@@ -355,8 +355,8 @@ _SPREAD_PAIRS = SPREAD_GRID // 2  # pairs of points per side: SPREAD_GRID - 1 po
 # The spread draw's scratch: rows of 2 ROW columns. Per side, column v < ROW is lane v's
 # right side and column ROW + v its left side ("side columns"); the per-lane rows use the
 # first ROW columns.
-(V_RAT, V_Q2, V_CAP, V_LEFT, V_T, V_N, V_THR, V_CNT, G_J0, G_U, G_SLOW, G_OUT, G_TGT) = range(13)
-V_S = 13
+(V_RAT, V_Q2, V_CAP, V_T, V_N, V_THR, V_CNT, G_J0, G_U, G_SLOW, G_OUT, G_TGT) = range(12)
+V_S = 12
 G_ROWS = V_S + 2 * _SPREAD_PAIRS + 1
 GW = 2 * ROW
 """The spread draw's scratch: G_ROWS rows of GW columns, flat (G_ROWS * GW floats in the
@@ -425,7 +425,7 @@ def _spread_source(pairs: int) -> str:
         "    for v in range(GW):",
         "        thr = G[(V_THR) * GW + v]",
         "        n = G[(V_N) * GW + v]",
-        "        left = G[(V_LEFT) * GW + v] != zero",
+        "        left = v >= ROW",
         "        c = zero",
         "        k = one",
     ]
@@ -469,18 +469,9 @@ def _make_spread_draw(pairs: int):
 _spread_draw = _make_spread_draw(_SPREAD_PAIRS)
 """spread_draw(G, tiny, last): the grid index of every lane into G[G_OUT] (as a float),
 from each side column's ratio V_RAT (the right neighbour's for lane v, the left one's for
-ROW + v), q2 V_Q2 and number of points V_CAP, V_LEFT 1 in the left columns (as
-:func:`init_spread_scratch` sets it), the nearest point G_J0 and the uniform G_U; a lane
-whose G_SLOW is 0 keeps G_J0. ``tiny`` GRID_TINY and ``last`` n_grid - 1 in the precision
-of G. Covers grids of up to SPREAD_GRID points."""
-
-
-@numba.njit(cache=True, inline="always")
-def init_spread_scratch(G):
-    """Make G (G_ROWS * GW zeros, float64 or float32) the spread draw's scratch: its V_LEFT
-    row marks the left side columns."""
-    for v in range(ROW):
-        G[V_LEFT * GW + ROW + v] = 1.0
+ROW + v), q2 V_Q2 and number of points V_CAP, the nearest point G_J0 and the uniform
+G_U; a lane whose G_SLOW is 0 keeps G_J0. ``tiny`` GRID_TINY and ``last`` n_grid - 1 in
+the precision of G. Covers grids of up to SPREAD_GRID points."""
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy")
@@ -489,8 +480,8 @@ def spread_lanes(Z, u, G, L, r_j, r_right, r_left, r_q2, r_slow, tiny, last):
     the block's rows: lane ln's nearest point Z[r_j, ln] (where its draw goes), its
     neighbour ratios Z[r_right, ln] and Z[r_left, ln], its q2 Z[r_q2, ln], whether it is
     spread Z[r_slow, ln] (a lane that is not keeps its nearest point) and its uniform u[ln].
-    The inputs are copied into G (a separate array, prepared by :func:`init_spread_scratch`, so
-    that the draw's loops read and write one array's fixed rows), the draws back into Z.
+    The inputs are copied into G (G_ROWS * GW floats, a separate array so that the draw's
+    loops read and write one array's fixed rows), the draws back into Z.
     ``tiny`` and ``last`` (n_grid - 1) are in the precision of Z."""
     for ln in range(L):
         j0 = Z[r_j, ln]
@@ -739,7 +730,6 @@ def _block_loop(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s_val, 
         h_tab = np.empty(n_grid, dtype=ft)
         buf = np.empty(n_grid, dtype=ft)
         G = np.zeros(G_ROWS * GW, dtype=ft)
-        init_spread_scratch(G)
         mu_tab = np.nan
         # Per-run parameters (a short last block repeats its last run).
         for ln in range(L):

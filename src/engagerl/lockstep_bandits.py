@@ -99,7 +99,6 @@ from engagerl.lockstep import (
     ROW,
     SPREAD_GRID,
     SPREAD_MIN,
-    init_spread_scratch,
     spread_lanes,
 )
 from engagerl.models import (
@@ -284,7 +283,6 @@ def _make_kernel(rule: int, n_actions: int, n_features: int):
             Z = np.zeros((N_ROWS, ROW))
             buf = np.empty(n_grid)
             G = np.zeros(G_ROWS * GW)
-            init_spread_scratch(G)
             key = np.empty(ROW, dtype=np.uint64)
             key0 = np.empty(ROW, dtype=np.uint64)
             h_tab = np.empty(n_grid)

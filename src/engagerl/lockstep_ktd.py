@@ -100,7 +100,6 @@ from engagerl.lockstep import (
     R_WV,
     ROW,
     _draw_grid_block,
-    init_spread_scratch,
     record_lanes,
     vexp,
     vsigmoid_width,
@@ -512,7 +511,6 @@ def simulate_lockstep_ktd(params, run_ids, seed, opts, tv, a_star, mu_star, s_id
         h_tab = np.empty(n_grid)
         buf = np.empty(n_grid)
         G = np.zeros(G_ROWS * GW)
-        init_spread_scratch(G)
         mu_tab = np.nan
         # Per-run parameters (a short last block repeats its last run); v = 0, P = I.
         for ln in range(L):
