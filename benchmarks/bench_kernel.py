@@ -6,7 +6,7 @@
 2. peak memory of a batch against the number of steps (each case in a fresh process):
    without a trace it must not grow with T;
 3. with --compare (default: meta at R = 1000, 10000, 100000, best of 2; about 3 minutes):
-   the two batched paths (scalar and lockstep, docs in engagerl.lockstep; the lockstep
+   the two batched paths (scalar and lockstep, docs in engagerl.kernels.lockstep; the lockstep
    path also in its opt-in float32 precision, "lockstep f32") and the JAX
    reference of `meta` (benchmarks/jax_meta.py: vmap over runs, lax.scan over steps,
    float32 and float64, the runs split over one XLA CPU device per core), alternated in
@@ -91,7 +91,6 @@ def compare_table(models: list[str], sizes: list[int], repeats: int, jax_ok: boo
     kernel's streams, so with the same seed its float64 runs are mostly the kernel's very
     runs (tests/test_bench_jax.py); the float32 runs share only the uniforms' top bits.
     """
-    from engagerl import kernel, lockstep
     from engagerl.engine import (
         TCDS_FEATURES,
         AgentOptions,
@@ -99,6 +98,8 @@ def compare_table(models: list[str], sizes: list[int], repeats: int, jax_ok: boo
         simulate,
         sparse_features,
     )
+    from engagerl.kernels import layout
+    from engagerl.kernels.lockstep import softmax as lockstep_softmax
     from engagerl.models import best_preset, get_model, preset_params
     from engagerl.task import TaskConfig
 
@@ -124,9 +125,9 @@ def compare_table(models: list[str], sizes: list[int], repeats: int, jax_ok: boo
         p = preset_params(m, best_preset(m))
         paths = ["scalar"]
         opts = option_vector(get_model(m), task, AgentOptions())
-        if lockstep.supports(opts, task.n_actions, len(sparse_features(TCDS_FEATURES)[0])):
+        if lockstep_softmax.supports(opts, task.n_actions, len(sparse_features(TCDS_FEATURES)[0])):
             paths.append("lockstep")
-            if not opts[kernel.O_KALMAN]:  # float32: the softmax models' lockstep path
+            if not opts[layout.O_KALMAN]:  # float32: the softmax models' lockstep path
                 paths.append("lockstep f32")
 
         def run(be: str, m: str = m, p: dict[str, float] = p, **kw: Any) -> Any:

@@ -45,14 +45,14 @@ def _load() -> str:
 
 def bench_trials(trials: int, repeats: int, ideal: bool, tracker: str = "sensor") -> float:
     from engagerl.experiments.configs import get_config
-    from engagerl.scene.session import Session, protocol_schedule
+    from engagerl.scene.session import SceneRun, protocol_schedule
     from engagerl.scene.sim import SceneSettings
 
     exp = get_config("calibrated")
     best = 0.0
     for rep in range(repeats):
         mu = protocol_schedule(exp, "step", trials=trials)
-        s = Session.start("meta", exp, exp.task(mu),
+        s = SceneRun.start("meta", exp, exp.task(mu),
                           SceneSettings(ideal_head=ideal, tracker=tracker), seed=rep)
         s.step()  # first call: load the compiled kernel (and calibrate the camera tracker)
         t0 = time.perf_counter()

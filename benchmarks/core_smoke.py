@@ -14,7 +14,7 @@ for extra in ("scipy", "gymnasium", "pandas", "matplotlib", "tqdm"):
     assert importlib.util.find_spec(extra) is None, f"{extra} is installed: not a core-only env"
 
 from engagerl.agent import OnlineAgent  # noqa: E402
-from engagerl.headpose import EngagementEstimator  # noqa: E402
+from engagerl.headpose.estimator import EngagementEstimator  # noqa: E402
 
 est = EngagementEstimator()
 e_hat = est.update([1.0, -2.0, 0.5, 3.0, -1.0], 0.0)

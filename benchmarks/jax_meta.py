@@ -16,7 +16,7 @@ the first version (a weight matrix per run, `W @ f`, `.at[].add`, threefry bits 
   ``alpha * delta * (f . f)`` along the learned action: the reference carries the outputs
   Q, ACT, V (6 + 6 + 1 numbers a run) instead of the weight matrix and a dot product per
   output, as the kernel reuses a decision's outputs in the next step's updates.
-* Random numbers are the project's own streams (``engagerl.rng``: SplitMix64, the k-th
+* Random numbers are the project's own streams (``engagerl.kernels.rng``: SplitMix64, the k-th
   number of a run ``mix(key + k G)``) computed in 64-bit integer ops inside the scan: two
   hashes a step and no key splitting. In float64 a run therefore draws the very uniforms
   the kernel's run of the same seed and index draws (and follows it: tests/test_bench_jax.py);
@@ -170,7 +170,7 @@ def make_meta(params: dict[str, float], task: Any, features: Any, dtype: str, *,
 
     def outward(ratio: Any, q2: Any) -> list:
         """The G - 1 grid weights on one side of the centre point, from the first neighbour's
-        ratio; each next ratio is the last times q2 (kernel.draw_grid)."""
+        ratio; each next ratio is the last times q2 (grid.draw_grid)."""
         out = []
         w = c(1.0)
         for _o in range(1, G):
@@ -180,7 +180,7 @@ def make_meta(params: dict[str, float], task: Any, features: Any, dtype: str, *,
         return out
 
     def grid_index(center: Any, sigma: Any, u: Any) -> Any:
-        """The first grid point whose cumulative weight reaches u (kernel.draw_grid)."""
+        """The first grid point whose cumulative weight reaches u (grid.draw_grid)."""
         j0 = jnp.clip(jnp.floor((center - c(pmin)) / c(step) + c(0.5)), 0, G - 1)
         d0 = c(pmin) + j0 * c(step) - center
         inv2s2 = c(1.0) / (c(2.0) * sigma * sigma)
@@ -274,7 +274,7 @@ def make_meta(params: dict[str, float], task: Any, features: Any, dtype: str, *,
     def keys(seed: Any, run_ids: Any) -> Any:
         k = mix64(seed + u64(GOLDEN))
         k = mix64(k ^ run_ids)
-        return mix64(k + u64(1) * u64(GOLDEN))  # stream 0, the agent's (engagerl.rng)
+        return mix64(k + u64(1) * u64(GOLDEN))  # stream 0, the agent's (engagerl.kernels.rng)
 
     batched = jax.vmap(one_run)
 

@@ -12,10 +12,11 @@ import pytest
 
 import engagerl.envs  # noqa: F401  (registers engagerl/TCDS-v0)
 from conftest import run_episode
-from engagerl import kernel
 from engagerl.agent import OnlineAgent
 from engagerl.engine import replay_log, simulate
 from engagerl.errors import UsageError
+from engagerl.kernels import layout, scalar
+from engagerl.kernels.rng import GOLDEN, new_state
 from engagerl.models import (
     BASELINES,
     MODELS,
@@ -25,7 +26,6 @@ from engagerl.models import (
     preset_params,
     tuned_presets,
 )
-from engagerl.rng import GOLDEN, new_state
 from engagerl.task import TaskConfig
 
 A = 6
@@ -118,7 +118,7 @@ def test_d_ts_decisions_equal_a_python_reference():
     key = int(new_state(9, 0)[0])  # the agent's stream
     mask = 2**64 - 1
 
-    def word() -> int:  # SplitMix64 in plain Python (engagerl.rng)
+    def word() -> int:  # SplitMix64 in plain Python (engagerl.kernels.rng)
         nonlocal key
         key = (key + int(GOLDEN)) & mask
         z = key
@@ -172,7 +172,7 @@ def test_ziggurat_normal_is_standard_normal():
     import numba
     from scipy import stats
 
-    from engagerl.rng import ZIG_R, zig_normal
+    from engagerl.kernels.rng import ZIG_R, zig_normal
 
     @numba.njit
     def draws(n, key):
@@ -287,17 +287,17 @@ def test_sw_ucb_window_of_one_step_and_the_state_check():
     assert acts[:7] == [0, 1, 0, 1, 0, 1, 0]  # arm 0's N is 0 again after arm 1 is played
     p = np.zeros(len(PARAM_INDEX))
     p[PARAM_INDEX["window"]] = 10.0
-    opts = np.zeros(kernel.N_OPTS, dtype=np.int64)
-    opts[kernel.O_SELECT] = MODELS["sw-ucb"].select_rule
-    assert kernel.window_slots(p, opts) == 10
+    opts = np.zeros(layout.N_OPTS, dtype=np.int64)
+    opts[layout.O_SELECT] = MODELS["sw-ucb"].select_rule
+    assert scalar.window_slots(p, opts) == 10
     with pytest.raises(ValueError, match="window"):
-        W, vec, sc = kernel.new_state(5, 6, 41, 1.0, 0)  # no room for the window
-        kernel.agent_run(p, opts, TaskConfig().vector(), np.array([1]), np.array([1.0]),
+        W, vec, sc = scalar.new_state(5, 6, 41, 1.0, 0)  # no room for the window
+        scalar.agent_run(p, opts, TaskConfig().vector(), np.array([1]), np.array([1.0]),
                          np.array([1]), np.array([1.0]), np.zeros(1, np.int64), np.zeros(1),
                          W, vec, sc, np.zeros(2, np.uint64), TaskConfig().vector(),
                          np.uint64(0), 0, True, True, False, np.zeros(1, np.int64),
-                         np.zeros(1), np.zeros(2), np.empty((kernel.N_TRACE, 0, 0)), 0,
-                         np.empty((0, kernel.N_REPLAY)))
+                         np.zeros(1), np.zeros(2), np.empty((layout.N_TRACE, 0, 0)), 0,
+                         np.empty((0, layout.N_REPLAY)))
 
 
 @pytest.mark.parametrize("model", BASELINES)

@@ -16,12 +16,15 @@ import numpy as np
 import pytest
 
 from _sweep_util import SMALL, reference, results, spec_of
-from engagerl import kernel, lockstep
 from engagerl.cli import main
 from engagerl.engine import AgentOptions, option_vector, simulate, sparse_features
 from engagerl.errors import UsageError
+from engagerl.kernels import grid, layout, rules, vmath
+from engagerl.kernels.lockstep import precision as fp32
+from engagerl.kernels.lockstep import rows, spread
+from engagerl.kernels.lockstep import softmax as lockstep_softmax
+from engagerl.kernels.rng import to_unit
 from engagerl.models import get_model, param_matrix, preset_params
-from engagerl.rng import to_unit
 from engagerl.sweep import Plan, run_sweep
 from engagerl.sweep.spec import with_overrides
 from engagerl.task import TaskConfig, reward
@@ -36,7 +39,7 @@ F32 = np.float32
 def _vexp32_all(x):
     out = np.empty_like(x)
     for i in range(x.size):
-        out[i] = lockstep.vexp32(x[i])
+        out[i] = fp32.vexp32(x[i])
     return out
 
 
@@ -67,18 +70,18 @@ def test_vexp32_edges():
 
 @numba.njit(cache=True)
 def _helpers(x, y, z):
-    return (lockstep._fexp(x), lockstep._sigmoid_width(y, x), lockstep._reward(x, y, y, x, y),
-            lockstep._unit(np.float32, z), lockstep._unit(np.float64, z))
+    return (fp32._fexp(x), fp32._sigmoid_width(y, x), fp32._reward(x, y, y, x, y),
+        fp32._unit(np.float32, z), fp32._unit(np.float64, z))
 
 
 @numba.njit(cache=True)
 def _helpers64(x, y, z):
-    return (lockstep._fexp(x), lockstep._sigmoid_width(y, x), lockstep._reward(x, y, y, x, y))
+    return (fp32._fexp(x), fp32._sigmoid_width(y, x), fp32._reward(x, y, y, x, y))
 
 
-@numba.njit(cache=False)  # not cached: it inlines kernel.scan_grid, whose edits a cache misses
+@numba.njit(cache=False)  # not cached: it inlines grid.scan_grid, whose edits a cache misses
 def _scan_both(j0, right, left, q2, u, n_grid):
-    """Each case's draw by the shared scan (kernel.scan_grid: pairs and bisection) in float32
+    """Each case's draw by the shared scan (grid.scan_grid: pairs and bisection) in float32
     and in float64, on the same numbers."""
     n = j0.size
     out32 = np.empty(n, dtype=np.int64)
@@ -86,11 +89,11 @@ def _scan_both(j0, right, left, q2, u, n_grid):
     buf32 = np.empty(n_grid, dtype=np.float32)
     buf64 = np.empty(n_grid)
     for i in range(n):
-        out32[i] = kernel.scan_grid(buf32, 0, j0[i], np.float32(right[i]), np.float32(left[i]),
-                                    np.float32(q2[i]), np.float32(u[i]), n_grid,
-                                    np.float32(kernel.GRID_TINY))
-        out64[i] = kernel.scan_grid(buf64, 0, j0[i], right[i], left[i], q2[i], u[i], n_grid,
-                                    kernel.GRID_TINY)
+        out32[i] = grid.scan_grid(buf32, 0, j0[i], np.float32(right[i]), np.float32(left[i]),
+                                  np.float32(q2[i]), np.float32(u[i]), n_grid,
+                                  np.float32(grid.GRID_TINY))
+        out64[i] = grid.scan_grid(buf64, 0, j0[i], right[i], left[i], q2[i], u[i], n_grid,
+                                  grid.GRID_TINY)
     return out32, out64
 
 
@@ -144,15 +147,15 @@ def test_float32_grid_scan_draws_the_float64_scans_point():
 
 @pytest.mark.parametrize("ft", [np.float64, np.float32])
 def test_all_lanes_spread_draw_is_the_lane_by_lane_scan(ft):
-    """lockstep._spread_draw (every lane's grid at once, points written out, masks for where
-    the scan stops, counts for its bisections) draws exactly kernel.scan_grid's point in
+    """spread._spread_draw (every lane's grid at once, points written out, masks for where
+    the scan stops, counts for its bisections) draws exactly grid.scan_grid's point in
     every case: widths from the floor to the largest, centres on and off the grid, uniforms
     in the tails and at 0, NaN weights, grids smaller than the 41 points it is written for,
     blocks of 16 and 5 lanes, and lanes marked not spread keeping their nearest point. A
     point masked one too early or late, a count compared with < for <=, or a side's end
     taken from the other side moves draws here."""
     rng = np.random.default_rng(12)
-    tiny = ft(kernel.GRID_TINY)
+    tiny = ft(grid.GRID_TINY)
     for n_grid, L in ((41, 16), (41, 5), (21, 16), (2, 16), (1, 3)):
         n = 8000 if n_grid == 41 else 800
         pmin, step = 0.0, 200.0 / max(n_grid - 1, 1)
@@ -177,26 +180,26 @@ def test_all_lanes_spread_draw_is_the_lane_by_lane_scan(ft):
         with np.errstate(over="ignore"):  # a far-off centre's ratio is inf in float32
             right, left, q2, u = (x.astype(ft) for x in (right, left, q2, u))
         buf = np.empty(n_grid, dtype=ft)
-        flat = np.zeros(lockstep.G_ROWS * lockstep.GW, dtype=ft)
-        G = flat.reshape(lockstep.G_ROWS, lockstep.GW)  # a view: rows of GW columns
-        W = lockstep.ROW
+        flat = np.zeros(spread.G_ROWS * spread.GW, dtype=ft)
+        G = flat.reshape(spread.G_ROWS, spread.GW)  # a view: rows of GW columns
+        W = rows.ROW
         for i0 in range(0, n - L + 1, L):
             sl = slice(i0, i0 + L)
-            G[lockstep.V_RAT, :L] = right[sl]
-            G[lockstep.V_RAT, W:W + L] = left[sl]
-            G[lockstep.V_Q2, :L] = q2[sl]
-            G[lockstep.V_Q2, W:W + L] = q2[sl]
-            G[lockstep.V_CAP, :L] = n_grid - 1 - j0[sl]
-            G[lockstep.V_CAP, W:W + L] = j0[sl]
-            G[lockstep.G_J0, :L] = j0[sl]
-            G[lockstep.G_U, :L] = u[sl]
-            G[lockstep.G_SLOW, :L] = slow[sl]
-            lockstep._spread_draw(flat, tiny, ft(n_grid - 1))
+            G[spread.V_RAT, :L] = right[sl]
+            G[spread.V_RAT, W:W + L] = left[sl]
+            G[spread.V_Q2, :L] = q2[sl]
+            G[spread.V_Q2, W:W + L] = q2[sl]
+            G[spread.V_CAP, :L] = n_grid - 1 - j0[sl]
+            G[spread.V_CAP, W:W + L] = j0[sl]
+            G[spread.G_J0, :L] = j0[sl]
+            G[spread.G_U, :L] = u[sl]
+            G[spread.G_SLOW, :L] = slow[sl]
+            spread._spread_draw(flat, tiny, ft(n_grid - 1))
             for ln in range(L):
                 i = i0 + ln
-                want = (kernel.scan_grid(buf, 0, j0[i], right[i], left[i], q2[i], u[i],
-                                         n_grid, tiny) if slow[i] else j0[i])
-                assert G[lockstep.G_OUT, ln] == want, (n_grid, L, i, ft)
+                want = (grid.scan_grid(buf, 0, j0[i], right[i], left[i], q2[i], u[i],
+                                       n_grid, tiny) if slow[i] else j0[i])
+                assert G[spread.G_OUT, ln] == want, (n_grid, L, i, ft)
 
 
 def test_grid_scan_draws_the_last_point_for_nan_weights():
@@ -207,11 +210,11 @@ def test_grid_scan_draws_the_last_point_for_nan_weights():
         buf = np.empty(41, dtype=ft)
         nan = ft(np.nan)
         for j0 in (0, 20, 40):
-            got = kernel.scan_grid(buf, 0, j0, nan, nan, nan, ft(0.3), 41, ft(kernel.GRID_TINY))
+            got = grid.scan_grid(buf, 0, j0, nan, nan, nan, ft(0.3), 41, ft(grid.GRID_TINY))
             assert got == 40, (ft, j0, got)
     vec = np.zeros(41)
-    assert kernel.draw_grid(vec, 0, 3.0, np.nan, 0.3, -100.0, 5.0, 41) == 40
-    assert kernel.draw_grid(vec, 0, np.nan, 10.0, 0.3, -100.0, 5.0, 41) == 40
+    assert grid.draw_grid(vec, 0, 3.0, np.nan, 0.3, -100.0, 5.0, 41) == 40
+    assert grid.draw_grid(vec, 0, np.nan, 10.0, 0.3, -100.0, 5.0, 41) == 40
 
 
 def test_helpers_are_chosen_by_type():
@@ -219,7 +222,7 @@ def test_helpers_are_chosen_by_type():
     r32 = _helpers(F32(-0.3), F32(2.0), z)
     (sig,) = _helpers.nopython_signatures
     assert [str(t) for t in sig.return_type] == ["float32"] * 4 + ["float64"]
-    assert r32[0] == lockstep.vexp32(F32(-0.3))
+    assert r32[0] == fp32.vexp32(F32(-0.3))
     assert abs(r32[1] - 2.0 / (1.0 + 19.0 * math.exp(-0.3))) < 1e-6
     assert abs(r32[2] - reward(-0.3, 2.0, 2.0, -0.3, 2.0)) < 1e-5
     # The float32 uniform: the top 24 bits, exactly; the float64 one rng.to_unit's.
@@ -228,13 +231,13 @@ def test_helpers_are_chosen_by_type():
     assert _unit32_max() == 1.0 - 2.0 ** -24
     # With float64 arguments each is the float64 function, to the bit.
     r64 = _helpers64(-0.3, 2.0, z)
-    assert r64 == (lockstep.vexp(-0.3), lockstep.vsigmoid_width(2.0, -0.3),
-                   reward(-0.3, 2.0, 2.0, -0.3, 2.0))
+    assert r64 == (vmath.vexp(-0.3), rules.sigmoid_width(2.0, -0.3),
+                  reward(-0.3, 2.0, 2.0, -0.3, 2.0))
 
 
 @numba.njit(cache=True)
 def _unit32_max_jit():
-    return lockstep._unit(np.float32, np.uint64(0xFFFFFFFFFFFFFFFF))
+    return fp32._unit(np.float32, np.uint64(0xFFFFFFFFFFFFFFFF))
 
 
 def _unit32_max():
@@ -250,9 +253,9 @@ def _direct(model, runs, lanes, precision, run_ids=None, task=SHORT, agent=None)
     s_idx, s_val = sparse_features(agent.features)
     out_e = np.empty(runs)
     out_r = np.empty(runs)
-    lockstep.simulate_lockstep(pm, ids, np.uint64(3), opts, task.vector(), a_star, mu_star,
-                               s_idx, s_val, task.n_actions, 1.0, out_e, out_r,
-                               np.empty((kernel.N_TRACE, 0, 0)), lanes, precision)
+    lockstep_softmax.simulate_lockstep(pm, ids, np.uint64(3), opts, task.vector(), a_star, mu_star,
+                                       s_idx, s_val, task.n_actions, 1.0, out_e, out_r,
+                                       np.empty((layout.N_TRACE, 0, 0)), lanes, precision)
     return out_e, out_r
 
 
@@ -360,18 +363,20 @@ def test_float32_mean_engagement_within_002_over_1e5_runs(model):
 # -- the float32 body computes in float32 (the LLVM IR of its parallel loop) -------------
 _PROBE = r"""
 import numpy as np
-from engagerl import kernel, lockstep
 from engagerl.engine import AgentOptions, option_vector, sparse_features
+from engagerl.kernels import layout
+from engagerl.kernels.lockstep import softmax as lockstep_softmax
 from engagerl.models import get_model, param_matrix
 from engagerl.task import TaskConfig
 t = TaskConfig(blocks=2, block_length=20)
 agent = AgentOptions()
 a_star, mu_star = t.schedule_arrays()
 s_idx, s_val = sparse_features(agent.features)
-lockstep.simulate_lockstep(param_matrix({}, 4), np.arange(4, dtype=np.uint64), np.uint64(1),
-                           option_vector(get_model("meta"), t, agent), t.vector(), a_star,
-                           mu_star, s_idx, s_val, 6, 1.0, np.empty(4), np.empty(4),
-                           np.empty((kernel.N_TRACE, 0, 0)), 16, "float32")
+lockstep_softmax.simulate_lockstep(param_matrix({}, 4), np.arange(4, dtype=np.uint64),
+                                   np.uint64(1), option_vector(get_model("meta"), t, agent),
+                                   t.vector(), a_star, mu_star, s_idx, s_val, 6, 1.0,
+                                   np.empty(4), np.empty(4), np.empty((layout.N_TRACE, 0, 0)),
+                                   16, "float32")
 """
 
 _VEC_OP = re.compile(r"= (fadd|fsub|fmul|fdiv|fcmp \w+)( \w+)* <(\d+) x (float|double)>|"

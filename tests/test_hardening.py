@@ -291,7 +291,7 @@ def test_same_checks_in_python_api():
 
 def test_estimator_without_scipy():
     code = ("import sys; sys.modules['scipy'] = None\n"
-            "from engagerl.headpose import EngagementEstimator\n"
+            "from engagerl.headpose.estimator import EngagementEstimator\n"
             "est = EngagementEstimator()\n"
             "e = est.update([1.0, -2.0, 0.5, 3.0, -1.0], 0.0)\n"
             "lo, hi = est.spread_interval(4.0, 5)\n"
@@ -304,7 +304,7 @@ def test_estimator_without_scipy():
 
 def test_chi2_quantiles_match_scipy():
     stats = pytest.importorskip("scipy.stats")
-    from engagerl.headpose import chi2_cdf, chi2_ppf
+    from engagerl.headpose.estimator import chi2_cdf, chi2_ppf
 
     for dof in (1, 2, 3, 4, 5, 9, 10, 29, 30, 99, 100, 400):
         for q in (1e-3, 0.025, 0.5, 0.975, 0.999):

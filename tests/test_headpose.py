@@ -9,14 +9,9 @@ import pytest
 
 from engagerl.engine import simulate
 from engagerl.errors import UsageError
-from engagerl.headpose import (
-    EngagementEstimator,
-    estimate_step,
-    headpose_respond,
-    implied_h,
-    sample_msd2,
-)
-from engagerl.rng import new_state
+from engagerl.headpose.estimator import EngagementEstimator
+from engagerl.kernels.headpose import estimate_step, headpose_respond, implied_h, sample_msd2
+from engagerl.kernels.rng import new_state
 from engagerl.task import T_HP_MAP, T_HP_MSD_REF, TaskConfig
 
 W = math.sqrt(10.0)

@@ -10,8 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from engagerl import kernel
 from engagerl.engine import AgentOptions, replay_log, simulate
+from engagerl.kernels import grid
 from engagerl.models import ORIGINAL_MODELS, preset_params
 from engagerl.task import TaskConfig
 
@@ -62,18 +62,18 @@ def test_sigma2q_starts_at_published_value():
 
 
 def test_grid_draw_matches_direct_inverse_cdf():
-    grid = np.arange(-100.0, 101.0, 5.0)
+    points = np.arange(-100.0, 101.0, 5.0)
     vec = np.zeros(41)
     u = (np.arange(4000) + 0.5) / 4000
     for center, sigma in [(0.0, 1.0), (3.2, 4.0), (-47.0, 19.0), (120.0, 10.0), (-1.0, 200.0),
                           (12.5, 0.1)]:
-        w = np.exp(-((grid - center) ** 2) / (2 * sigma**2))
+        w = np.exp(-((points - center) ** 2) / (2 * sigma**2))
         expected = np.searchsorted(np.cumsum(w / w.sum()), u)
-        got = np.array([kernel.draw_grid(vec, 0, center, sigma, x, -100.0, 5.0, 41) for x in u])
+        got = np.array([grid.draw_grid(vec, 0, center, sigma, x, -100.0, 5.0, 41) for x in u])
         # measured: none of the 4000 draws differs in any case (the draw is exact)
         assert np.count_nonzero(got != expected) == 0, (center, sigma)
     # every weight underflows: the original's draw is the last grid point (+100)
-    assert kernel.draw_grid(vec, 0, 1e6, 0.1, 0.3, -100.0, 5.0, 41) == 40
+    assert grid.draw_grid(vec, 0, 1e6, 0.1, 0.3, -100.0, 5.0, 41) == 40
 
 
 def test_run_independent_of_batch_size_and_threads():

@@ -1,4 +1,5 @@
-"""The lockstep batched path (engagerl.lockstep) against the scalar kernel, and its exponential."""
+"""The lockstep batched path (engagerl.kernels.lockstep) against the scalar kernel, and its
+exponential."""
 
 from __future__ import annotations
 
@@ -8,7 +9,6 @@ import numba
 import numpy as np
 import pytest
 
-from engagerl import kernel, lockstep
 from engagerl.engine import (
     AgentOptions,
     block_lanes,
@@ -17,6 +17,9 @@ from engagerl.engine import (
     sparse_features,
 )
 from engagerl.errors import UsageError
+from engagerl.kernels import layout, scalar, vmath
+from engagerl.kernels.lockstep import rows
+from engagerl.kernels.lockstep import softmax as lockstep_softmax
 from engagerl.models import get_model, param_matrix, preset_params
 from engagerl.task import TaskConfig
 
@@ -27,7 +30,7 @@ SHORT = TaskConfig(blocks=3, block_length=120)
 def test_vexp_within_two_ulp_of_libm():
     xs = np.concatenate([np.linspace(-745.0, 709.7, 20001), np.linspace(-1.0, 1.0, 2001),
                          [0.0, -0.0, 1e-300, -1e-300, 709.78, -744.0, -708.4, -740.0]])
-    got = np.array([lockstep.vexp(x) for x in xs])
+    got = np.array([vmath.vexp(x) for x in xs])
     ref = np.exp(xs)
     normal = ref > 2.3e-308
     ulp = np.spacing(ref[normal])
@@ -37,12 +40,12 @@ def test_vexp_within_two_ulp_of_libm():
 
 
 def test_vexp_edges():
-    assert lockstep.vexp(710.0) == math.inf
-    assert lockstep.vexp(math.inf) == math.inf
-    assert lockstep.vexp(-math.inf) == 0.0
-    assert lockstep.vexp(-800.0) == 0.0
-    assert math.isnan(lockstep.vexp(math.nan))
-    assert lockstep.vexp(0.0) == 1.0
+    assert vmath.vexp(710.0) == math.inf
+    assert vmath.vexp(math.inf) == math.inf
+    assert vmath.vexp(-math.inf) == 0.0
+    assert vmath.vexp(-800.0) == 0.0
+    assert math.isnan(vmath.vexp(math.nan))
+    assert vmath.vexp(0.0) == 1.0
 
 
 def _assert_same_bits(a, b):
@@ -92,9 +95,9 @@ def _direct(model: str, runs: int, lanes: int, run_ids: np.ndarray | None = None
     s_idx, s_val = sparse_features(agent.features)
     out_e = np.empty(runs)
     out_r = np.empty(runs)
-    lockstep.simulate_lockstep(pm, ids, np.uint64(3), opts, SHORT.vector(), a_star, mu_star,
-                               s_idx, s_val, SHORT.n_actions, 1.0, out_e, out_r,
-                               np.empty((kernel.N_TRACE, 0, 0)), lanes)
+    lockstep_softmax.simulate_lockstep(pm, ids, np.uint64(3), opts, SHORT.vector(), a_star, mu_star,
+                                       s_idx, s_val, SHORT.n_actions, 1.0, out_e, out_r,
+                                       np.empty((layout.N_TRACE, 0, 0)), lanes)
     return out_e, out_r
 
 
@@ -118,11 +121,14 @@ def test_result_independent_of_block_size_and_threads():
 
 def test_lockstep_covers_only_what_it_computes():
     for name in COVERED:
-        assert lockstep.supports(option_vector(get_model(name), SHORT, AgentOptions()), 6, 2)
+        opts = option_vector(get_model(name), SHORT, AgentOptions())
+        assert lockstep_softmax.supports(opts, 6, 2)
     for name in ("eps-greedy", "d-ucb", "sw-ucb", "d-ts"):
-        assert not lockstep.supports(option_vector(get_model(name), SHORT, AgentOptions()), 6, 2)
+        opts = option_vector(get_model(name), SHORT, AgentOptions())
+        assert not lockstep_softmax.supports(opts, 6, 2)
     for task in (TaskConfig(sampling="continuous"), TaskConfig(reward_source="headpose")):
-        assert not lockstep.supports(option_vector(get_model("meta"), task, AgentOptions()), 6, 2)
+        opts = option_vector(get_model("meta"), task, AgentOptions())
+        assert not lockstep_softmax.supports(opts, 6, 2)
     # The default is "auto": the lockstep path where it applies, exactly.
     a = simulate("meta", {}, runs=5, seed=1, task=SHORT, trace=True)
     b = simulate("meta", {}, runs=5, seed=1, task=SHORT, trace=True, backend="lockstep")
@@ -134,9 +140,9 @@ def test_lanes_for_small_batches():
     assert block_lanes(7, 2) == 4
     assert block_lanes(12, 2) == 8  # two 8-lane blocks, one per thread
     assert block_lanes(16, 2) == 8
-    assert block_lanes(20, 2) == lockstep.LANES  # 16 + a padded 16: sooner than 3 of 8
-    assert block_lanes(33, 2) == lockstep.LANES
-    assert block_lanes(16, 1) == lockstep.LANES
+    assert block_lanes(20, 2) == rows.LANES  # 16 + a padded 16: sooner than 3 of 8
+    assert block_lanes(33, 2) == rows.LANES
+    assert block_lanes(16, 1) == rows.LANES
     assert block_lanes(5, 0) == 5
     assert block_lanes(20, 2, vector=False) == 10  # the bandit kernels: split evenly
     # A lone run gives its numbers in a batch of 16-lane blocks (scalar and lockstep path).
@@ -150,13 +156,13 @@ def test_lanes_for_small_batches():
 
 def test_auto_puts_a_small_softmax_batch_on_the_scalar_path(monkeypatch):
     calls = []
-    real = lockstep.simulate_lockstep
+    real = lockstep_softmax.simulate_lockstep
 
     def spy(params, *args, **kwargs):
         calls.append(params.shape[0])
         return real(params, *args, **kwargs)
 
-    monkeypatch.setattr(lockstep, "simulate_lockstep", spy)
+    monkeypatch.setattr(lockstep_softmax, "simulate_lockstep", spy)
     for runs in (1, 7, 8, 30):
         simulate("meta", {}, runs=runs, seed=1, task=SHORT)
     assert calls == [8, 30]
@@ -183,23 +189,23 @@ def test_mode_record_and_legacy_wrapper_agree():
     tv = SHORT.vector()
     outs = []
     for legacy in (False, True):
-        W, vec, sc = kernel.new_state(5, 6, 41, 1.0, 0)
-        sc[kernel.C_E] = sc[kernel.C_E_HAT] = tv[0]
+        W, vec, sc = scalar.new_state(5, 6, 41, 1.0, 0)
+        sc[layout.C_E] = sc[layout.C_E_HAT] = tv[0]
         hrng = np.zeros(2, dtype=np.uint64)
         args = (p, opts, tv, s_idx, s_val, s_idx, s_val, a_star, mu_star, W, vec, sc, hrng,
                 tv.copy(), np.uint64(99), 200)
         rest = (np.zeros(1, np.int64), np.zeros(1), np.zeros(2),
-                np.empty((kernel.N_TRACE, 0, 0)), 0, np.empty((0, kernel.N_REPLAY)))
+                np.empty((layout.N_TRACE, 0, 0)), 0, np.empty((0, layout.N_REPLAY)))
         if legacy:
-            r = kernel.agent_run(*args, True, True, True, *rest, True)
+            r = scalar.agent_run(*args, True, True, True, *rest, True)
         else:
-            r = kernel.run_agent(*args, kernel.BATCHED, *rest)
+            r = scalar.run_agent(*args, scalar.BATCHED, *rest)
         outs.append((r, W.copy(), sc.copy()))
     assert outs[0][0] == outs[1][0]
     np.testing.assert_array_equal(outs[0][1], outs[1][1])
     np.testing.assert_array_equal(outs[0][2], outs[1][2])
-    assert kernel.online_mode(False) == kernel.Mode(False, True, False, False)
-    assert kernel.REPLAY.draw is False and kernel.BATCHED.same_state is True
+    assert scalar.online_mode(False) == scalar.Mode(False, True, False, False)
+    assert scalar.REPLAY.draw is False and scalar.BATCHED.same_state is True
 
 
 def test_auto_backend_picks_lockstep_where_it_applies():
@@ -213,8 +219,9 @@ def test_auto_backend_picks_lockstep_where_it_applies():
     for task, agent in ((wide, AgentOptions()),
                         (SHORT, AgentOptions(features=(1.0, 0.5, 1.0, 2.0, 1.0)))):
         opts = option_vector(get_model("meta"), task, agent)
-        assert lockstep.supports(opts, 6, 2)  # the model is covered, the shape is not:
-        assert not lockstep.supports(opts, task.n_actions, len(sparse_features(agent.features)[0]))
+        assert lockstep_softmax.supports(opts, 6, 2)  # the model is covered, the shape is not:
+        n_features = len(sparse_features(agent.features)[0])
+        assert not lockstep_softmax.supports(opts, task.n_actions, n_features)
         a = simulate("meta", {}, runs=5, seed=1, task=task, agent=agent, trace=True,
                      backend="auto")
         b = simulate("meta", {}, runs=5, seed=1, task=task, agent=agent, trace=True,

@@ -1,4 +1,4 @@
-"""The bandit baselines on the lockstep path (engagerl.lockstep_bandits) against the scalar
+"""The bandit baselines on the lockstep path (engagerl.kernels.lockstep.bandits) against the scalar
 kernel: full traces bit for bit, per-run settings, other task shapes, lanes and threads."""
 
 from __future__ import annotations
@@ -7,9 +7,11 @@ import numba
 import numpy as np
 import pytest
 
-from engagerl import kernel, lockstep, lockstep_bandits
 from engagerl.engine import AgentOptions, option_vector, simulate, sparse_features
 from engagerl.errors import UsageError
+from engagerl.kernels import layout
+from engagerl.kernels.lockstep import bandits as lockstep_bandits
+from engagerl.kernels.lockstep import rows
 from engagerl.models import BASELINES, ORIGINAL_MODELS, get_model, param_matrix, preset_params
 from engagerl.task import TaskConfig
 
@@ -96,7 +98,7 @@ def _direct(model: str, runs: int, lanes: int, run_ids: np.ndarray | None = None
     out_r = np.empty(runs)
     lockstep_bandits.simulate_bandits(pm, ids, np.uint64(3), opts, SHORT.vector(), a_star,
                                       mu_star, s_idx, s_val, SHORT.n_actions, 1.0, out_e,
-                                      out_r, np.empty((kernel.N_TRACE, 0, 0)), lanes)
+                                      out_r, np.empty((layout.N_TRACE, 0, 0)), lanes)
     return out_e, out_r
 
 
@@ -122,8 +124,8 @@ def test_bandits_coverage_and_dispatch():
     for name in BASELINES:
         opts = option_vector(get_model(name), SHORT, AgentOptions())
         assert lockstep_bandits.supports(opts, 6, 2)
-        assert not lockstep_bandits.supports(opts, lockstep.MAX_A + 1, 2)
-        assert not lockstep_bandits.supports(opts, 6, lockstep.MAX_F + 1)
+        assert not lockstep_bandits.supports(opts, rows.MAX_A + 1, 2)
+        assert not lockstep_bandits.supports(opts, 6, rows.MAX_F + 1)
         for task in (TaskConfig(sampling="continuous"), TaskConfig(reward_source="headpose")):
             assert not lockstep_bandits.supports(option_vector(get_model(name), task,
                                                                AgentOptions()), 6, 2)

@@ -1,4 +1,5 @@
-"""The Kalman models on the lockstep path (engagerl.lockstep_ktd) against the scalar kernel."""
+"""The Kalman models on the lockstep path (engagerl.kernels.lockstep.ktd) against the scalar
+kernel."""
 
 from __future__ import annotations
 
@@ -6,9 +7,12 @@ import numba
 import numpy as np
 import pytest
 
-from engagerl import kernel, lockstep, lockstep_ktd
 from engagerl.engine import AgentOptions, option_vector, replay_log, simulate, sparse_features
 from engagerl.errors import UsageError
+from engagerl.kernels import layout
+from engagerl.kernels.lockstep import ktd as lockstep_ktd
+from engagerl.kernels.lockstep import rows
+from engagerl.kernels.lockstep import softmax as lockstep_softmax
 from engagerl.models import get_model, param_matrix, preset_params
 from engagerl.task import TaskConfig
 
@@ -79,7 +83,7 @@ def _failed_updates(model: str, p: dict[str, float], run: int) -> int:
 @pytest.mark.parametrize("model", KALMAN)
 def test_kalman_lockstep_cholesky_failure_branch(model):
     # var_obs = 0 makes the update P - P_vy P_vy' / P_yy singular: the next factorisation
-    # fails (kernel.ktd_update's ok = False: v and P are kept) at most steps. Runs of
+    # fails (ktd.ktd_update's ok = False: v and P are kept) at most steps. Runs of
     # var_obs 0 and 0.07 alternate, so that the failing and the factorising lanes share
     # blocks.
     assert _failed_updates(model, {"var_obs": 0.0}, 1) > 100
@@ -103,7 +107,7 @@ def _direct(model: str, runs: int, lanes: int, run_ids: np.ndarray | None = None
     out_r = np.empty(runs)
     lockstep_ktd.simulate_lockstep_ktd(pm, ids, np.uint64(3), opts, SHORT.vector(), a_star,
                                        mu_star, s_idx, s_val, SHORT.n_actions, 1.0, out_e,
-                                       out_r, np.empty((kernel.N_TRACE, 0, 0)), lanes)
+                                       out_r, np.empty((layout.N_TRACE, 0, 0)), lanes)
     return out_e, out_r
 
 
@@ -144,17 +148,17 @@ def test_kalman_lockstep_other_shapes(n_actions):
 
 def test_kalman_models_are_covered_where_computed():
     for name in KALMAN:
-        assert lockstep.supports(option_vector(get_model(name), SHORT, AgentOptions()), 6, 2)
-        assert not lockstep.supports(option_vector(get_model(name), SHORT, AgentOptions()),
-                                     lockstep.MAX_A + 1, 2)
+        opts = option_vector(get_model(name), SHORT, AgentOptions())
+        assert lockstep_softmax.supports(opts, 6, 2)
+        assert not lockstep_softmax.supports(opts, rows.MAX_A + 1, 2)
         for task in (TaskConfig(sampling="continuous"), TaskConfig(reward_source="headpose")):
             opts = option_vector(get_model(name), task, AgentOptions())
-            assert not lockstep.supports(opts, 6, 2)
+            assert not lockstep_softmax.supports(opts, 6, 2)
             with pytest.raises(UsageError, match="lockstep backend"):
                 simulate(name, {}, runs=2, task=task, backend="lockstep")
     # A replay's option vector (every learner on) is not a batched Kalman model.
-    assert not lockstep.supports(option_vector(get_model("kalman-ql"), SHORT, AgentOptions(),
-                                               kalman=True), 6, 2)
+    opts = option_vector(get_model("kalman-ql"), SHORT, AgentOptions(), kalman=True)
+    assert not lockstep_softmax.supports(opts, 6, 2)
     # "auto" takes the lockstep path for them.
     p = preset_params("kalman-ql", "tcds-best")
     auto = simulate("kalman-ql", p, runs=20, seed=2, task=SHORT, trace=True, backend="auto")

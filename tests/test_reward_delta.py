@@ -12,8 +12,8 @@ import pytest
 
 from engagerl.engine import drive, simulate
 from engagerl.errors import UsageError
-from engagerl.headpose import headpose_respond
-from engagerl.rng import new_state
+from engagerl.kernels.headpose import headpose_respond
+from engagerl.kernels.rng import new_state
 from engagerl.task import T_HP_RDELTA, TaskConfig, reward, reward_split
 
 

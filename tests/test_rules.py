@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 
 from engagerl.engine import AgentOptions, replay_log
-from engagerl.headpose import EngagementEstimator, headpose_respond, implied_h, sample_msd2
-from engagerl.rng import HUMAN_STREAM, new_state, normal
+from engagerl.headpose.estimator import EngagementEstimator
+from engagerl.kernels.headpose import headpose_respond, implied_h, sample_msd2
+from engagerl.kernels.rng import HUMAN_STREAM, new_state, normal
 from engagerl.task import TaskConfig, engagement_step, reengagement, reward
 
 # Action 1 every step, its parameter 0; tau1 = 2, tau2 = 4, mu = 0.5: the reward averages

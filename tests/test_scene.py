@@ -21,7 +21,7 @@ mujoco = pytest.importorskip("mujoco", reason="the scene needs the extra 'scene'
 from engagerl.cli import main  # noqa: E402
 from engagerl.experiments.configs import get_config  # noqa: E402
 from engagerl.scene.session import (  # noqa: E402
-    Session,
+    SceneRun,
     protocol_schedule,
     scene_impulses,
 )
@@ -185,8 +185,8 @@ def _deviations(ideal: bool, trials: int, theta: float, mu: float) -> tuple[np.n
 def test_ideal_head_matches_the_abstract_channel_ks():
     from scipy import stats
 
-    from engagerl.headpose import sample_msd2
-    from engagerl.rng import new_state
+    from engagerl.kernels.headpose import sample_msd2
+    from engagerl.kernels.rng import new_state
 
     dev, s = _deviations(True, 300, theta=15.0, mu=5.0)
     assert stats.kstest(dev / s, "norm").pvalue > 0.01
@@ -243,7 +243,7 @@ def test_forked_impulses_equal_runs_from_the_start():
     from engagerl.experiments.protocols import impulse_schedule, protocol_seed
 
     mu = impulse_schedule(exp.trials, exp.onset, 4, exp.mu_base, exp.mu_perturbed)
-    s = Session.start("meta", exp, exp.task(mu), SceneSettings(),
+    s = SceneRun.start("meta", exp, exp.task(mu), SceneSettings(),
                       seed=protocol_seed(3, "impulse"), run=1)
     while s.trials_done < exp.trials:
         s.step()

@@ -23,7 +23,7 @@ with warnings.catch_warnings():  # newer Starlette suggests httpx2; httpx works 
     from starlette.testclient import TestClient  # noqa: E402
 
 from engagerl.agent import OnlineAgent  # noqa: E402
-from engagerl.headpose import EngagementEstimator  # noqa: E402
+from engagerl.headpose.estimator import EngagementEstimator  # noqa: E402
 from engagerl.serve.app import create_app  # noqa: E402
 from engagerl.serve.sessions import ID_RE, SessionStore  # noqa: E402
 from engagerl.task import TaskConfig  # noqa: E402
@@ -571,7 +571,7 @@ def test_cli_without_the_extra(tmp_path, capsys, monkeypatch):
 
 
 def test_client_helpers_parse_errors():
-    from engagerl.client import ServerError
+    from engagerl.serve.client import ServerError
 
     e = ServerError(422, "reward: Input should be a finite number")
     assert e.status == 422 and "finite" in str(e)

@@ -1,4 +1,4 @@
-"""The clients of docs/robot.md against a real `engagerl serve`: engagerl.client (Python 3,
+"""The clients of docs/robot.md against a real `engagerl serve`: engagerl.serve.client (Python 3,
 and copied alone under the oldest Python it claims), and the NAOqi snippet run by a real
 Python 2.7 and by Python 3, each giving the decisions of OnlineAgent fed the same input."""
 
@@ -18,7 +18,7 @@ import pytest
 pytest.importorskip("starlette", reason="needs the 'serve' extra")
 
 from engagerl.agent import OnlineAgent  # noqa: E402
-from engagerl.headpose import EngagementEstimator  # noqa: E402
+from engagerl.headpose.estimator import EngagementEstimator  # noqa: E402
 from engagerl.task import TaskConfig  # noqa: E402
 from engagerl.task import reward as task_reward  # noqa: E402
 
@@ -65,7 +65,7 @@ def headpose_reference(seed: int, trials: list[tuple[list[float], float]]) -> li
 
 
 def test_python3_client(server):
-    from engagerl.client import Client, ServerError
+    from engagerl.serve.client import Client, ServerError
 
     c = Client(server.url)
     s = c.create(model="meta", preset="tcds-best", seed=5, label="client")
@@ -95,7 +95,7 @@ def test_client_module_alone_on_python_3_8(server, tmp_path):
     exe = find_python("3.8")
     if exe is None:
         pytest.skip("no Python 3.8 interpreter here")
-    shutil.copy(ROOT / "src" / "engagerl" / "client.py", tmp_path / "client.py")
+    shutil.copy(ROOT / "src" / "engagerl" / "serve" / "client.py", tmp_path / "client.py")
     script = ("import json, sys; from client import Client\n"
               "s = Client(sys.argv[1]).create(model='fixed', seed=3)\n"
               "ds = [s.decision] + [s.learn(r) for r in (0.1, -0.2, 0.3)]\n"
@@ -142,7 +142,7 @@ def test_naoqi_snippet_runs(server, version):
 
 def test_public_address_with_token_file(tmp_path):
     """Bound to every address with --token-file: the token opens it, nothing else does."""
-    from engagerl.client import Client, ServerError
+    from engagerl.serve.client import Client, ServerError
     from test_serve_faults import Server
 
     token = "k7Qe0Zp1-bench-token-0123456789"

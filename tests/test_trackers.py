@@ -14,10 +14,8 @@ import pytest
 from engagerl.agent import OnlineAgent
 from engagerl.cli import main
 from engagerl.errors import UsageError
-from engagerl.headpose import EngagementEstimator
-from engagerl.sessionlog import SessionLog, agent_record
-from engagerl.task import TaskConfig
-from engagerl.trackers import (
+from engagerl.headpose.estimator import EngagementEstimator
+from engagerl.headpose.trackers import (
     YawSamples,
     cube_yaws,
     cut_trials,
@@ -31,6 +29,8 @@ from engagerl.trackers import (
     reliable,
     yaw_towards,
 )
+from engagerl.sessionlog import SessionLog, agent_record
+from engagerl.task import TaskConfig
 
 pytest.importorskip("scipy")  # the estimator's interval (extra 'repro')
 

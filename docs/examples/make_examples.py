@@ -22,10 +22,10 @@ from pathlib import Path
 import numpy as np
 
 from engagerl.agent import OnlineAgent
-from engagerl.headpose import EngagementEstimator
+from engagerl.headpose.estimator import EngagementEstimator
+from engagerl.headpose.trackers import DEFAULT_MIN_CONFIDENCE, read_scene
 from engagerl.sessionlog import SessionLog, agent_record
 from engagerl.task import TaskConfig, reward
-from engagerl.trackers import DEFAULT_MIN_CONFIDENCE, read_scene
 
 HERE = Path(__file__).parent
 T0 = 1765800000.0  # Unix time of the first decision; the OpenFace video starts here too

@@ -4,7 +4,7 @@
 >>> d = agent.act()                      # first decision: d.action (1..n), d.param
 >>> d = agent.learn(reward=0.3)          # learn from it, get the next decision
 
-The agent runs the same compiled step as the batched engine (:mod:`engagerl.kernel`), so a
+The agent runs the same compiled step as the batched engine (:mod:`engagerl.kernels.scalar`), so a
 recorded interaction replayed through :func:`engagerl.engine.replay_log` gives the same
 internal values. Learners are linear in the state features: pass ``features`` to
 :meth:`act` / ``next_features`` to :meth:`learn` for multi-state tasks (default: the
@@ -28,7 +28,6 @@ from typing import Any
 
 import numpy as np
 
-from engagerl import kernel
 from engagerl.engine import (
     SIGMA2Q_INIT,
     TCDS_FEATURES,
@@ -38,8 +37,9 @@ from engagerl.engine import (
 )
 from engagerl.errors import UsageError
 from engagerl.io import atomic_open, fsync_dir  # noqa: F401  (fsync_dir: for callers)
+from engagerl.kernels import layout, scalar
+from engagerl.kernels.rng import GOLDEN, check_seed, new_state
 from engagerl.models import check_params, get_model, param_matrix, preset_params, to_float
-from engagerl.rng import GOLDEN, check_seed, new_state
 from engagerl.task import TaskConfig
 
 STATE_FORMAT = "engagerl-agent-state"
@@ -53,11 +53,11 @@ STATE_VERSION = 1
 
 def _scalar_names() -> tuple[str, ...]:
     by_index: dict[int, list[str]] = {}
-    for name, value in vars(kernel).items():
-        if name.startswith("C_") and isinstance(value, int) and 0 <= value < kernel.N_SCALARS:
+    for name, value in vars(layout).items():
+        if name.startswith("C_") and isinstance(value, int) and 0 <= value < layout.N_SCALARS:
             by_index.setdefault(value, []).append(name[2:].lower())
     return tuple(sorted(by_index[i])[0] if i in by_index else f"sc{i}"
-                 for i in range(kernel.N_SCALARS))
+                 for i in range(layout.N_SCALARS))
 
 
 SCALAR_NAMES: tuple[str, ...] = _scalar_names()
@@ -110,8 +110,8 @@ class OnlineAgent:
         self._p = param_matrix(full, 1)[0]
         self._tv = self.task.vector()
         self._sched = self.task.schedule_arrays()
-        self._no_trace = np.empty((kernel.N_TRACE, 0, 0))
-        self._no_rp = np.empty((0, kernel.N_REPLAY))
+        self._no_trace = np.empty((layout.N_TRACE, 0, 0))
+        self._no_rp = np.empty((0, layout.N_REPLAY))
         self._rec_a = np.zeros(1, dtype=np.int64)
         self._rec_th = np.zeros(1)
         self._rec_r = np.zeros(2)
@@ -119,10 +119,10 @@ class OnlineAgent:
 
     def reset(self) -> None:
         """Forget everything learned; the next call must be :meth:`act`."""
-        self._W, self._vec, self._sc = kernel.new_state(self.n_features, self.task.n_actions,
+        self._W, self._vec, self._sc = scalar.new_state(self.n_features, self.task.n_actions,
                                                         self.task.grid().size,
                                                         self.sigma2q_init,
-                                                        kernel.window_slots(self._p, self._opts))
+                                                        scalar.window_slots(self._p, self._opts))
         streams = new_state(self.seed, 0)
         self._hrng = streams
         self._key = streams[0]
@@ -140,10 +140,10 @@ class OnlineAgent:
         return sparse_features(f)
 
     def _run(self, n_steps: int, init: bool, s, sn) -> Decision:
-        _, _, key = kernel.run_agent(
+        _, _, key = scalar.run_agent(
             self._p, self._opts, self._tv, s[0], s[1], sn[0], sn[1], self._sched[0],
             self._sched[1], self._W, self._vec, self._sc, self._hrng, self._tv,
-            self._key, n_steps, kernel.online_mode(init), self._rec_a, self._rec_th, self._rec_r,
+            self._key, n_steps, scalar.online_mode(init), self._rec_a, self._rec_th, self._rec_r,
             self._no_trace, 0, self._no_rp)
         self._key = np.uint64(key)  # a Python int would type as int64 on the next call
         self._state = sn
@@ -151,7 +151,7 @@ class OnlineAgent:
         return self.decision
 
     def _pending(self) -> Decision:
-        return Decision(int(self._sc[kernel.C_A]) + 1, float(self._sc[kernel.C_THETA]))
+        return Decision(int(self._sc[layout.C_A]) + 1, float(self._sc[layout.C_THETA]))
 
     def act(self, features: Sequence[float] | None = None) -> Decision:
         """The first decision, in the state with these features."""
@@ -170,15 +170,15 @@ class OnlineAgent:
 
     # -- introspection ------------------------------------------------------------------
     def _off(self) -> tuple[int, ...]:
-        return tuple(kernel.vec_layout(self.task.n_actions, self.task.grid().size))
+        return tuple(layout.vec_layout(self.task.n_actions, self.task.grid().size))
 
     @property
     def beta(self) -> float:
-        return float(self._sc[kernel.C_BETA])
+        return float(self._sc[layout.C_BETA])
 
     @property
     def sigma(self) -> float:
-        return float(self._sc[kernel.C_SIGMA])
+        return float(self._sc[layout.C_SIGMA])
 
     @property
     def q_values(self) -> np.ndarray:
@@ -198,12 +198,12 @@ class OnlineAgent:
 
     @property
     def meta(self) -> float:
-        return float(self._sc[kernel.C_M1])
+        return float(self._sc[layout.C_M1])
 
     @property
     def meta2(self) -> float:
         """the meta-parameter m2 of model meta-2"""
-        return float(self._sc[kernel.C_M2])
+        return float(self._sc[layout.C_M2])
 
     @property
     def features(self) -> tuple[float, ...] | None:
@@ -234,8 +234,9 @@ class OnlineAgent:
 
         Floats are Python floats (JSON writes them with ``repr``, which reads back to the same
         bits); the non-finite values some scratch cells hold are the strings ``"nan"``,
-        ``"inf"``, ``"-inf"``. The random streams are counter-based (:mod:`engagerl.rng`): their
-        position is the number of draws since the stream's start.
+        ``"inf"``, ``"-inf"``. The random streams are counter-based
+        (:mod:`engagerl.kernels.rng`): their position is the number of draws since the
+        stream's start.
         """
         key0 = new_state(self.seed, 0)
         arrays = self._arrays()

@@ -28,7 +28,7 @@ Handler = Callable[[argparse.Namespace], int]
 # Modules that add subcommands: each has register(subparsers) -> None and sets
 # `handler` on its parsers with set_defaults(handler=...).
 PLUGIN_MODULES = ("engagerl.experiments.cli", "engagerl.sweep.cli", "engagerl.serve.cli",
-                  "engagerl.scene.cli", "engagerl.compare.cli", "engagerl.trackers_cli")
+                  "engagerl.scene.cli", "engagerl.compare.cli", "engagerl.headpose.cli")
 
 
 def _model_args(p: argparse.ArgumentParser) -> None:
@@ -71,8 +71,8 @@ def resolve(args: argparse.Namespace):
 def cmd_run(args: argparse.Namespace) -> int:
     from engagerl.engine import simulate
     from engagerl.io import check_output_file, write_csv_atomic
+    from engagerl.kernels.rng import check_seed
     from engagerl.progress import compile_notice, progress_bar, wants_progress
-    from engagerl.rng import check_seed
 
     name, params, task, agent = resolve(args)
     if args.runs < 1:

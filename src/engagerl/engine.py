@@ -10,8 +10,13 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
-from engagerl import kernel, lockstep, lockstep_bandits, lockstep_ktd
 from engagerl.errors import UsageError
+from engagerl.kernels import layout, scalar
+from engagerl.kernels.lockstep import bandits as lockstep_bandits
+from engagerl.kernels.lockstep import ktd as lockstep_ktd
+from engagerl.kernels.lockstep import rows
+from engagerl.kernels.lockstep import softmax as lockstep_softmax
+from engagerl.kernels.rng import check_seed
 from engagerl.limits import check_memory
 from engagerl.models import (
     N_PARAMS,
@@ -21,7 +26,6 @@ from engagerl.models import (
     get_model,
     param_matrix,
 )
-from engagerl.rng import check_seed
 from engagerl.task import TaskConfig
 
 TCDS_FEATURES: tuple[float, ...] = (0.0, 1.0, 1.0, 0.0, 0.0)
@@ -41,14 +45,14 @@ SIGMA2Q_INIT = 1.0
 SLICE_STEPS = 5_000_000
 BACKENDS = ("auto", "scalar", "lockstep")
 """Batched paths of :func:`simulate`: ``scalar`` one run at a time
-(:func:`engagerl.kernel.run_agent`, every model); ``lockstep`` blocks of runs together
-(:mod:`engagerl.lockstep`, vectorised across runs; the models and tasks
-:func:`engagerl.lockstep.supports` accepts, and the bandit baselines by
-:mod:`engagerl.lockstep_bandits`); ``auto`` (the default, and what sweeps use) whichever is
+(:func:`engagerl.kernels.scalar.run_agent`, every model); ``lockstep`` blocks of runs together
+(:mod:`engagerl.kernels.lockstep`, vectorised across runs; the models and tasks
+:func:`engagerl.kernels.lockstep.softmax.supports` accepts, and the bandit baselines by
+:mod:`engagerl.kernels.lockstep.bandits`); ``auto`` (the default, and what sweeps use) whichever is
 faster for the batch: the lockstep path where it applies, except a slice of fewer than
 :data:`SCALAR_BELOW` runs of a softmax model in float64, which the scalar path computes.
 In float64 the two give the same bits (every path takes its exponentials from
-:func:`engagerl.vmath.vexp`; tests/test_kernel_lockstep.py compares their traces), so
+:func:`engagerl.kernels.vmath.vexp`; tests/test_kernel_lockstep.py compares their traces), so
 the choice never changes a result."""
 
 SCALAR_BELOW = 8
@@ -73,11 +77,11 @@ def block_lanes(runs: int, threads: int, vector: bool = True) -> int:
     not a multiple of the vector's compute the rest lane by lane; a short last block is
     padded); batches of fewer than 8 runs, and the bandit kernels (``vector=False``,
     mostly lane by lane), split the runs evenly over the threads, up to
-    ``lockstep.LANES`` (a lone run is not computed 16 times). A run's result does not depend
+    ``rows.LANES`` (a lone run is not computed 16 times). A run's result does not depend
     on it."""
     threads = max(1, threads)
     if not vector or runs < 8:
-        return max(1, min(lockstep.LANES, -(-runs // threads)))
+        return max(1, min(rows.LANES, -(-runs // threads)))
 
     def span(lanes: int) -> int:  # the batch's time, in rounds of blocks over the threads
         blocks = -(-runs // lanes)
@@ -144,21 +148,21 @@ def option_vector(model: Model, task: TaskConfig, agent: AgentOptions, kalman: b
     if agent.sigma_trend and model.sigma_rule not in (S_META1, S_META2):
         raise UsageError(f"the sigma-trend rule applies to the models meta and meta-2 only; "
                          f"{model.name}'s sigma does not come from the meta-learning")
-    opts = np.zeros(kernel.N_OPTS, dtype=np.int64)
-    opts[kernel.O_VALUES] = model.values_rule
-    opts[kernel.O_BETA] = model.beta_rule
-    opts[kernel.O_SIGMA] = model.sigma_rule
-    opts[kernel.O_KALMAN] = model.needs_kalman if kalman is None else kalman
-    opts[kernel.O_CACLA] = agent.cacla
-    opts[kernel.O_CONTINUOUS] = task.sampling == "continuous"
-    opts[kernel.O_HEADPOSE] = task.reward_source == "headpose"
+    opts = np.zeros(layout.N_OPTS, dtype=np.int64)
+    opts[layout.O_VALUES] = model.values_rule
+    opts[layout.O_BETA] = model.beta_rule
+    opts[layout.O_SIGMA] = model.sigma_rule
+    opts[layout.O_KALMAN] = model.needs_kalman if kalman is None else kalman
+    opts[layout.O_CACLA] = agent.cacla
+    opts[layout.O_CONTINUOUS] = task.sampling == "continuous"
+    opts[layout.O_HEADPOSE] = task.reward_source == "headpose"
     everything = kalman is True  # a replay traces every learner
-    opts[kernel.O_NEED_S2Q] = everything or model.needs_sigma2q
-    opts[kernel.O_NEED_M1] = everything or model.needs_m1
-    opts[kernel.O_NEED_M2] = everything or model.needs_m2
-    opts[kernel.O_SIGMA_TREND] = agent.sigma_trend
-    opts[kernel.O_SELECT] = model.select_rule
-    opts[kernel.O_NEED_ARMS] = everything or model.needs_arm_stats
+    opts[layout.O_NEED_S2Q] = everything or model.needs_sigma2q
+    opts[layout.O_NEED_M1] = everything or model.needs_m1
+    opts[layout.O_NEED_M2] = everything or model.needs_m2
+    opts[layout.O_SIGMA_TREND] = agent.sigma_trend
+    opts[layout.O_SELECT] = model.select_rule
+    opts[layout.O_NEED_ARMS] = everything or model.needs_arm_stats
     return opts
 
 
@@ -202,7 +206,7 @@ def simulate(
     T = task.steps
     # Every array of the batch, by arithmetic, before any is made.
     check_memory(runs * (8.0 * N_PARAMS + 8 * 3) + 16.0 * T
-                 + (8.0 * kernel.N_TRACE * runs * (T + 1) if trace else 0.0),
+                 + (8.0 * layout.N_TRACE * runs * (T + 1) if trace else 0.0),
                  f"{runs} runs x {T} steps" + (" with traces" if trace else ""),
                  "use fewer runs" + (", or trace=False" if trace else "")
                  + " (sweeps split large batches into chunks)")
@@ -219,34 +223,36 @@ def simulate(
     opts = option_vector(m, task, agent)
     if backend not in BACKENDS:
         raise UsageError(f"backend={backend!r}; valid: {', '.join(BACKENDS)}")
-    if precision not in lockstep.PRECISIONS:
-        raise UsageError(f"precision={precision!r}; valid: {', '.join(lockstep.PRECISIONS)}")
+    if precision not in lockstep_softmax.PRECISIONS:
+        raise UsageError(f"precision={precision!r}; "
+                         f"valid: {', '.join(lockstep_softmax.PRECISIONS)}")
     asked = backend
     bandits = lockstep_bandits.supports(opts, task.n_actions, len(s_idx))  # the baselines
-    fits = bandits or lockstep.supports(opts, task.n_actions, len(s_idx))
+    fits = bandits or lockstep_softmax.supports(opts, task.n_actions, len(s_idx))
     if backend == "auto":
         backend = "lockstep" if fits else "scalar"
     if backend == "lockstep" and not fits:
         raise UsageError(f"the lockstep backend does not cover {m.name} on this task (see "
-                         f"engagerl.lockstep.supports, engagerl.lockstep_bandits.supports); "
+                         f"engagerl.kernels.lockstep.softmax.supports, "
+                         f"engagerl.kernels.lockstep.bandits.supports); "
                          f"use backend='auto' or 'scalar'")
     batch = None
     if backend == "lockstep":
         batch = (lockstep_bandits.simulate_bandits if bandits
-                 else lockstep_ktd.simulate_lockstep_ktd if opts[kernel.O_KALMAN]
-                 else lockstep.simulate_lockstep)
+                 else lockstep_ktd.simulate_lockstep_ktd if opts[layout.O_KALMAN]
+                 else lockstep_softmax.simulate_lockstep)
     if precision != "float64":
         if asked == "scalar":
             raise UsageError(f"precision={precision!r} runs on the lockstep path only; use "
                              f"backend='lockstep' or 'auto' (the scalar path is float64)")
-        if batch is not lockstep.simulate_lockstep:
+        if batch is not lockstep_softmax.simulate_lockstep:
             raise UsageError(f"precision={precision!r} covers fixed, sigma2q, hybrid, meta and "
                              f"meta-2 on the lockstep path, not {m.name} on this task; use "
                              f"precision='float64'")
-        batch = functools.partial(lockstep.simulate_lockstep, precision=precision)
+        batch = functools.partial(lockstep_softmax.simulate_lockstep, precision=precision)
     out_e = np.empty(runs)
     out_r = np.empty(runs)
-    tr = np.empty((kernel.N_TRACE, runs, T + 1) if trace else (kernel.N_TRACE, 0, 0))
+    tr = np.empty((layout.N_TRACE, runs, T + 1) if trace else (layout.N_TRACE, 0, 0))
     tv = task.vector()
     # Slices of about SLICE_STEPS agent-steps: Ctrl-C (and SIGTERM) are seen between slices,
     # within about a second, and progress can be reported. A run's numbers depend only on
@@ -254,8 +260,8 @@ def simulate(
     width = max(1, SLICE_STEPS // max(T, 1))
     t0 = time.perf_counter()
     # auto: a small slice of a softmax model in float64 is faster on the scalar path.
-    small_to_scalar = (asked == "auto" and batch is lockstep.simulate_lockstep
-                       and precision == "float64")
+    small_to_scalar = (asked == "auto" and batch is lockstep_softmax.simulate_lockstep
+                               and precision == "float64")
     for lo in range(0, runs, width):
         hi = min(runs, lo + width)
         tr_slice = tr[:, lo:hi] if trace else tr
@@ -265,7 +271,7 @@ def simulate(
                   out_r[lo:hi], tr_slice,
                   block_lanes(hi - lo, numba.get_num_threads(), vector=not bandits))
         else:
-            kernel.simulate_batch(pm[lo:hi], ids[lo:hi], np.uint64(seed), opts, tv, a_star,
+            scalar.simulate_batch(pm[lo:hi], ids[lo:hi], np.uint64(seed), opts, tv, a_star,
                                   mu_star, s_idx, s_val, len(agent.features), task.n_actions,
                                   float(agent.sigma2q_init), out_e[lo:hi], out_r[lo:hi],
                                   tr_slice)
@@ -310,15 +316,15 @@ def replay_log(
     pm = param_matrix(dict(params or {}), 1)[0]
     s_idx, s_val = sparse_features(agent.features)
     opts = option_vector(m, task, agent, kalman=True)
-    out = np.full((a.size, kernel.N_REPLAY), np.nan)
-    W, vec, sc = kernel.new_state(len(agent.features), task.n_actions, task.grid().size,
-                                  float(agent.sigma2q_init), kernel.window_slots(pm, opts))
+    out = np.full((a.size, layout.N_REPLAY), np.nan)
+    W, vec, sc = scalar.new_state(len(agent.features), task.n_actions, task.grid().size,
+                                  float(agent.sigma2q_init), scalar.window_slots(pm, opts))
     tv = task.vector()
     a_star, mu_star = task.schedule_arrays()
     hrng = np.zeros(2, dtype=np.uint64)
-    kernel.run_agent(pm, opts, tv, s_idx, s_val, s_idx, s_val, a_star, mu_star, W, vec, sc,
-                     hrng, tv.copy(), np.uint64(0), a.size - 1, kernel.REPLAY, a, th, r,
-                     np.empty((kernel.N_TRACE, 0, 0)), 0, out)
+    scalar.run_agent(pm, opts, tv, s_idx, s_val, s_idx, s_val, a_star, mu_star, W, vec, sc,
+                     hrng, tv.copy(), np.uint64(0), a.size - 1, scalar.REPLAY, a, th, r,
+                     np.empty((layout.N_TRACE, 0, 0)), 0, out)
     return {name: out[:, k] for k, name in enumerate(REPLAY_COLUMNS)}
 
 
@@ -334,7 +340,7 @@ def drive(actions: np.ndarray, thetas: np.ndarray, *, task: TaskConfig | None = 
     e = np.empty(a.size)
     r = np.empty(a.size)
     opts = option_vector(get_model("fixed"), task, AgentOptions())
-    kernel.drive_task(opts, task.vector(), a, th, a_star, mu_star,
+    scalar.drive_task(opts, task.vector(), a, th, a_star, mu_star,
                       np.uint64(seed % 2**64), np.uint64(run), e, r)
     return e, r
 

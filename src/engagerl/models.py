@@ -2,7 +2,7 @@
 
 A model is a row of (values rule, beta rule, sigma rule) over the shared learners
 (Q-learning, critic, actor, KTD-Q, reward running averages); docs/model.md#models.
-The rules are integer codes that the kernel (:mod:`engagerl.kernel`) switches on.
+The rules are integer codes that the kernel (:mod:`engagerl.kernels`) switches on.
 """
 
 from __future__ import annotations

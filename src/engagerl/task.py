@@ -31,8 +31,8 @@ MAX_ACTIONS = 16
 
 SAMPLING = ("grid", "continuous")
 REWARD_SOURCES = ("engagement", "headpose")
-HP_MSD_REFERENCES = ("cube", "mean")  # engagerl.headpose.MSD_REFERENCES
-HP_MAPS = ("dynamics", "instant")  # engagerl.headpose.ESTIMATE_MAPS
+HP_MSD_REFERENCES = ("cube", "mean")  # engagerl.headpose.estimator.MSD_REFERENCES
+HP_MAPS = ("dynamics", "instant")  # engagerl.headpose.estimator.ESTIMATE_MAPS
 HP_REWARD_DELTAS = ("estimate", "true")
 
 

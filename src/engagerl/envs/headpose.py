@@ -9,8 +9,8 @@ import numpy as np
 
 from engagerl.envs.tcds import TCDS_FEATURES, feature_space, hybrid_action_space
 from engagerl.errors import UsageError
-from engagerl.headpose import headpose_respond
-from engagerl.rng import new_state
+from engagerl.kernels.headpose import headpose_respond
+from engagerl.kernels.rng import new_state
 from engagerl.task import TaskConfig, engagement_step, reengagement
 
 

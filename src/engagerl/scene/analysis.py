@@ -6,7 +6,7 @@
    pointed cube divided by the abstract channel's standard deviation
    ``sqrt((hp_k |theta - mu*|)^2 + sigma_n^2)`` against a standard normal (one-sample KS), and
    each trial's mean squared deviation against draws of the abstract channel itself
-   (:func:`engagerl.headpose.sample_msd2`, two-sample KS); ideal and physical head.
+   (:func:`engagerl.kernels.headpose.sample_msd2`, two-sample KS); ideal and physical head.
 2. **Transfer.** The RMS deviation the tracker reports against the one the person's gaze
    targets had, and the implied H_hat, for several parameter errors: where the head's lag
    starts to hide the person's disengagement.
@@ -61,8 +61,8 @@ def ks_table(exp: HeadposeExperiment, errors: Sequence[float], trials: int, seed
              physical: SceneSettings) -> str:
     from scipy import stats
 
-    from engagerl.headpose import sample_msd2
-    from engagerl.rng import new_state
+    from engagerl.kernels.headpose import sample_msd2
+    from engagerl.kernels.rng import new_state
 
     task = exp.task([exp.mu_base])
     lines = ["| head | abs(theta - mu*) | KS D (yaw / s vs N(0,1)) | p | "
@@ -83,7 +83,7 @@ def ks_table(exp: HeadposeExperiment, errors: Sequence[float], trials: int, seed
 
 def transfer_table(exp: HeadposeExperiment, errors: Sequence[float], trials: int, seed: int,
                    physical: SceneSettings) -> str:
-    from engagerl.headpose import EngagementEstimator
+    from engagerl.headpose.estimator import EngagementEstimator
 
     task = exp.task([exp.mu_base])
     est = EngagementEstimator.from_task(task)

@@ -21,7 +21,7 @@ if TYPE_CHECKING:
     import numpy as np
 
     from engagerl.experiments.settings import HeadposeExperiment
-    from engagerl.scene.session import Session
+    from engagerl.scene.session import SceneRun
     from engagerl.scene.sim import SceneSettings
 
 EXTRA_HINT = "pip install 'engagerl[scene]'"
@@ -99,8 +99,8 @@ def require_extra() -> None:
 
 def cmd_scene(args: argparse.Namespace) -> int:
     from engagerl.io import check_output_dir
+    from engagerl.kernels.rng import check_seed
     from engagerl.models import parse_kv
-    from engagerl.rng import check_seed
 
     require_extra()
     out = check_output_dir(args.out)
@@ -114,7 +114,7 @@ def cmd_scene(args: argparse.Namespace) -> int:
 
     from engagerl.experiments.configs import get_config
     from engagerl.models import get_model
-    from engagerl.scene.session import Session, protocol_schedule
+    from engagerl.scene.session import SceneRun, protocol_schedule
     from engagerl.scene.sim import SceneSettings, scene_setting_names
 
     exp = get_config(args.config)
@@ -140,7 +140,7 @@ def cmd_scene(args: argparse.Namespace) -> int:
         from engagerl.io import check_output_file
 
         snapshot = check_output_file(args.snapshot, what="--snapshot", create_parents=True)
-    session = Session.start(model, exp, task, settings, seed=seed)
+    session = SceneRun.start(model, exp, task, settings, seed=seed)
     n = session.interaction.steps
     n_video = 0 if not args.video else min(n, args.video_trials or n)
 
@@ -240,7 +240,7 @@ def _tables(args: argparse.Namespace, exp: HeadposeExperiment, settings: SceneSe
     return 0
 
 
-def _snapshot(session: Session, path: Path) -> None:
+def _snapshot(session: SceneRun, path: Path) -> None:
     """Run the next trial and save the overview frame 0.9 s into it (the arm pointing)."""
     from PIL import Image
 
@@ -260,7 +260,7 @@ def _snapshot(session: Session, path: Path) -> None:
             Image.fromarray(frames[0]).save(tmp, format="PNG", optimize=True)
 
 
-def _run_with_video(session: Session, trials: int, path: Path, bar: Any) -> None:
+def _run_with_video(session: SceneRun, trials: int, path: Path, bar: Any) -> None:
     from engagerl.scene.video import VideoWriter, annotate, trial_lines
 
     physics = session.interaction.physics

@@ -94,7 +94,7 @@ def make_agent(model: str, exp: HeadposeExperiment, task: TaskConfig, seed: int)
 
 
 @dataclass
-class Session:
+class SceneRun:
     """One run in the scene: the agent, the interaction, and the rows recorded so far."""
 
     agent: OnlineAgent
@@ -104,7 +104,7 @@ class Session:
 
     @classmethod
     def start(cls, model: str, exp: HeadposeExperiment, task: TaskConfig,
-              settings: SceneSettings, *, seed: int, run: int = 0) -> Session:
+              settings: SceneSettings, *, seed: int, run: int = 0) -> SceneRun:
         agent_seed, person_seed = run_seeds(seed, run)
         inter = Interaction(task, settings, seed=person_seed)
         agent = make_agent(model, exp, inter.task, agent_seed)
@@ -128,7 +128,7 @@ class Session:
              ) -> TrialRecord:
         """One trial: execute the pending decision, learn from its reward, decide again."""
         d = self._next
-        assert d is not None, "start a session with Session.start"
+        assert d is not None, "start a session with SceneRun.start"
         rec = self.interaction.trial(d.action, d.param, on_frame, frame_every)
         nd = self.agent.learn(rec.reward)
         self._record(rec.trial, rec.action, rec.param, rec.reward, rec.engagement, rec.e_hat,
@@ -140,7 +140,7 @@ class Session:
     @property
     def pending(self) -> tuple[int, float]:
         """The decision the next trial executes (action 1-based, theta)."""
-        assert self._next is not None, "start a session with Session.start"
+        assert self._next is not None, "start a session with SceneRun.start"
         return self._next.action, self._next.param
 
     def columns(self) -> dict[str, np.ndarray]:
@@ -152,7 +152,7 @@ class Session:
             out[c] = a
         return out
 
-    def fork(self) -> Session:
+    def fork(self) -> SceneRun:
         """An independent copy (the same person, agent and scene state from here on)."""
         return copy.deepcopy(self)
 
@@ -176,7 +176,7 @@ def _impulse_run(model: str, exp: HeadposeExperiment, durations: Sequence[int], 
     result is the same in whichever process, and after whichever other runs, it is computed.
     """
     mu0 = impulse_schedule(exp.trials, exp.onset, 0, exp.mu_base, exp.mu_perturbed)
-    warm = Session.start(model, exp, exp.task(mu0, sigma_n=sigma_n), settings, seed=seed,
+    warm = SceneRun.start(model, exp, exp.task(mu0, sigma_n=sigma_n), settings, seed=seed,
                          run=run)
     for _ in range(exp.onset):
         warm.step()

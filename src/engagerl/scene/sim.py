@@ -32,7 +32,7 @@ targets are drawn from the project's head-pose model (``engagerl.headpose``; doc
 "Head-pose channel"): ``yaw_j = cube_yaw + s z_j`` with ``s = hp_k |theta - mu*|`` when the
 robot points at the expected cube and ``s = hp_k hp_wrong_spread`` (looking elsewhere) when
 not; the tracker adds ``sigma_n z'_j`` and feeds the samples, relative to the pointed cube's yaw,
-to :class:`engagerl.headpose.EngagementEstimator`, whose estimate gives the reward as the
+to :class:`engagerl.headpose.estimator.EngagementEstimator`, whose estimate gives the reward as the
 abstract channel does. The engagement itself follows the task's dynamics (docs/model.md, "Task").
 """
 
@@ -48,7 +48,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from engagerl.errors import UsageError
-from engagerl.headpose import EngagementEstimator
+from engagerl.headpose.estimator import EngagementEstimator
 from engagerl.task import TaskConfig, engagement_step, reengagement, reward, reward_split
 
 if TYPE_CHECKING:

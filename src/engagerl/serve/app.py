@@ -81,7 +81,7 @@ class _Body(BaseModel):
 
 
 class HeadposeBody(_Body):
-    """Settings of the engagement estimator (engagerl.headpose.EngagementEstimator)."""
+    """Settings of the engagement estimator (engagerl.headpose.estimator.EngagementEstimator)."""
 
     k: float | None = Field(None, gt=0, le=1e3)
     width: float | None = Field(None, gt=0, le=1e3)

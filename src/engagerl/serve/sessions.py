@@ -1,8 +1,8 @@
 """Durable agent sessions: what ``engagerl serve`` holds, without any web code.
 
 A session is an :class:`~engagerl.agent.OnlineAgent` (and, for head-pose input, an
-:class:`~engagerl.headpose.EngagementEstimator`) with a directory of its own under the state
-directory::
+:class:`~engagerl.headpose.estimator.EngagementEstimator`) with a directory of its own under
+the state directory::
 
     STATE_DIR/sessions/ID/session.json   its configuration (written once, durably)
     STATE_DIR/sessions/ID/log.csv        one line per learned trial (engagerl.sessionlog)
@@ -42,7 +42,7 @@ from typing import Any
 
 from engagerl.agent import Decision, OnlineAgent
 from engagerl.errors import UsageError
-from engagerl.headpose import EngagementEstimator
+from engagerl.headpose.estimator import EngagementEstimator
 from engagerl.io import DirLock, atomic_open, fsync_dir, stale_temp_files
 from engagerl.sessionlog import SessionLog, agent_record, read_session_log
 from engagerl.task import TaskConfig
@@ -72,7 +72,7 @@ class StepConflict(ValueError):
 class HeadposeSettings:
     """How raw yaw samples become the engagement estimate e_hat and the reward.
 
-    The fields are those of :class:`~engagerl.headpose.EngagementEstimator`, plus ``lam``,
+    The fields are those of :class:`~engagerl.headpose.estimator.EngagementEstimator`, plus ``lam``,
     the weight of the change of e_hat in the reward (the task's reward of docs/model.md,
     "Task", with e_hat in place of e)."""
 

@@ -560,14 +560,15 @@ def parse_spec(data: Mapping[str, Any], *, source: str = "<sweep>", default_name
 def _check_precision(model: str, task: TaskConfig, cacla: bool, sigma2q_init: float,
                      where: str) -> None:
     """float32 runs on the lockstep path only: refuse it for what that path does not cover."""
-    from engagerl import kernel, lockstep
     from engagerl.engine import option_vector, sparse_features
+    from engagerl.kernels import layout
+    from engagerl.kernels.lockstep import softmax as lockstep_softmax
 
     agent = AgentOptions(cacla=cacla, sigma2q_init=sigma2q_init)
     opts = option_vector(get_model(model), task, agent)
-    softmax = opts[kernel.O_SELECT] == SEL_SOFTMAX and not opts[kernel.O_KALMAN]
-    if not (softmax and lockstep.supports(opts, task.n_actions,
-                                          len(sparse_features(agent.features)[0]))):
+    softmax = opts[layout.O_SELECT] == SEL_SOFTMAX and not opts[layout.O_KALMAN]
+    if not (softmax and lockstep_softmax.supports(opts, task.n_actions,
+                                                  len(sparse_features(agent.features)[0]))):
         raise UsageError(f"{where}: float32 covers fixed, sigma2q, hybrid, meta and meta-2 on "
                          f"the lockstep path, not {model} on this task; use precision float64")
 

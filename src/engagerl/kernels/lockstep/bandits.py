@@ -1,11 +1,11 @@
 """The bandit baselines in lockstep: eps-greedy, D-UCB, SW-UCB and D-TS vectorised across runs.
 
-The scalar loop (:func:`engagerl.kernel.run_agent`, with the selection rules of
-:func:`engagerl.kernel.select_baseline`) computes one run at a time. Here, as in
-:mod:`engagerl.lockstep`, a thread advances a block of runs together: every number a run keeps
-is one element of a row of the block's state ``Z`` (rows of ``lockstep.ROW`` floats, one per
-lane), and each part of the step is a loop over the lanes without branches, which the
-compiler turns into vector instructions. What is computed per lane (docs/baselines.md):
+The scalar loop (:func:`engagerl.kernels.scalar.run_agent`, with the selection rules of
+:func:`engagerl.kernels.select.select_baseline`) computes one run at a time. Here, as in
+:mod:`engagerl.kernels.lockstep`, a thread advances a block of runs together: every number a
+run keeps is one element of a row of the block's state ``Z`` (rows of ``lockstep.rows.ROW``
+floats, one per lane), and each part of the step is a loop over the lanes without branches,
+which the compiler turns into vector instructions. What is computed per lane (docs/baselines.md):
 
 * the arm statistics N_j, S_j, Q_j: discounted (every arm decays, the chosen one adds 1, r,
   r^2), or over SW-UCB's window, a ring buffer of the last ``window`` (action, reward) pairs
@@ -13,18 +13,19 @@ compiler turns into vector instructions. What is computed per lane (docs/baselin
 * the UCB index S_j / N_j + c sqrt(log n / N_j) and its first maximum;
 * D-TS's normal numbers: the ziggurat's one-word path (98.8 % of numbers) for every lane and
   arm at once; a lane where an arm's number leaves that path draws it and the arms after it
-  with :func:`engagerl.rng.zig_normal` (the scalar path's own function), from the key it had;
+  with :func:`engagerl.kernels.rng.zig_normal` (the scalar path's own function), from the key
+  it had;
 * epsilon-greedy's explore-or-greedy choice and its uniform action and grid point, the
   greedy ones otherwise (the words a lane uses are selected, not branched on);
-* the grid draw of the parameter (kernel.draw_grid): the nearest point and the cases that
+* the grid draw of the parameter (grid.draw_grid): the nearest point and the cases that
   need no weights for all lanes at once; the lanes whose neighbours carry weight (sigma off
   its floor) build their weights and find their points all at once where 8 or more do
-  (:func:`engagerl.lockstep.spread_lanes`; at the tuned presets' sigma, about 18, every
-  lane does), else lane by lane (``kernel.scan_grid``), as the scalar draw does.
+  (:func:`engagerl.kernels.lockstep.spread.spread_lanes`; at the tuned presets' sigma, about
+  18, every lane does), else lane by lane (``grid.scan_grid``), as the scalar draw does.
 
 Exactness: every lane computes the scalar path's operations in the scalar path's order, and
 the few transcendental numbers come from the same functions as there: libm's log and sqrt,
-one call per lane where needed, outside the vector loops, and :func:`engagerl.vmath.vexp`
+one call per lane where needed, outside the vector loops, and :func:`engagerl.kernels.vmath.vexp`
 for the sigmoid of the ``-var`` widths and the grid draw's two neighbour ratios (q2 =
 exp(-step^2 / sigma^2) is kept per lane while sigma does not change). So a run's trace
 (engagement, reward, action, parameter, beta, sigma) is the scalar path's bit for bit
@@ -39,7 +40,7 @@ Every lane draws from its run's own stream and its numbers do not depend on its 
 so a run's result is the same whatever the lanes, the batch, the chunk or the threads.
 
 Covered (:func:`supports`): the six baselines on the grid with the task's engagement reward,
-up to ``lockstep.MAX_A`` actions and ``lockstep.MAX_F`` non-zero features.
+up to ``lockstep.rows.MAX_A`` actions and ``lockstep.rows.MAX_F`` non-zero features.
 """
 
 from __future__ import annotations
@@ -50,10 +51,15 @@ from collections.abc import Callable
 import numba
 import numpy as np
 
-from engagerl.kernel import (
+from engagerl.kernels.grid import (
     _LN_GRID_TINY,
     GRID_TINY,
-    N_TRACE,
+    left_ratio,
+    right_ratio,
+    scan_grid,
+    step_ratio,
+)
+from engagerl.kernels.layout import (
     O_CACLA,
     O_CONTINUOUS,
     O_HEADPOSE,
@@ -75,8 +81,6 @@ from engagerl.kernel import (
     P_TS_SCALE,
     P_UCB_C,
     P_WINDOW,
-    SIGMA_FLOOR,
-    SIGMA_MAX_FRACTION,
     TR_A,
     TR_BETA,
     TR_E,
@@ -84,23 +88,12 @@ from engagerl.kernel import (
     TR_R,
     TR_SIGMA,
     TR_THETA,
-    left_ratio,
-    right_ratio,
-    scan_grid,
-    sigmoid_width,
-    step_ratio,
 )
-from engagerl.lockstep import (
-    G_ROWS,
-    GW,
-    LANES,
-    MAX_A,
-    MAX_F,
-    ROW,
-    SPREAD_GRID,
-    SPREAD_MIN,
-    spread_lanes,
-)
+from engagerl.kernels.lockstep.rows import MAX_A, MAX_F, ROW
+from engagerl.kernels.lockstep.spread import G_ROWS, GW, SPREAD_GRID, SPREAD_MIN, spread_lanes
+from engagerl.kernels.rng import _INV53, GOLDEN, ZIG_X, mix64, stream_key, to_unit, zig_normal
+from engagerl.kernels.rules import SIGMA_FLOOR, SIGMA_MAX_FRACTION, sigmoid_width
+from engagerl.kernels.vmath import vexp
 from engagerl.models import (
     S_ARM_VAR,
     S_EPSILON,
@@ -111,7 +104,6 @@ from engagerl.models import (
     SEL_SWUCB,
     V_Q,
 )
-from engagerl.rng import _INV53, GOLDEN, ZIG_X, mix64, stream_key, to_unit, zig_normal
 from engagerl.task import (
     T_E0,
     T_EMAX,
@@ -126,7 +118,6 @@ from engagerl.task import (
     reengagement,
     reward,
 )
-from engagerl.vmath import vexp
 
 RULES = (SEL_EPSILON, SEL_DUCB, SEL_SWUCB, SEL_DTS)
 """The selection rules covered."""
@@ -135,8 +126,8 @@ RULES = (SEL_EPSILON, SEL_DUCB, SEL_SWUCB, SEL_DTS)
 def supports(opts: np.ndarray, n_actions: int, n_features: int) -> bool:
     """Whether this path computes the model and task: a baseline (its selection rule and
     sigma rule as :mod:`engagerl.models` pairs them) on the grid with the engagement reward,
-    ``n_actions`` up to ``lockstep.MAX_A`` and ``n_features`` (non-zero) up to
-    ``lockstep.MAX_F``."""
+    ``n_actions`` up to ``lockstep.rows.MAX_A`` and ``n_features`` (non-zero) up to
+    ``lockstep.rows.MAX_F``."""
     rule = int(opts[O_SELECT])
     sig = int(opts[O_SIGMA])
     pair = sig == S_EPSILON if rule == SEL_EPSILON else sig in (S_FIXED, S_ARM_VAR)
@@ -173,18 +164,18 @@ N_ROWS = R_WA + MAX_A * MAX_F
 
 @numba.njit(cache=True, inline="always", error_model="numpy")
 def _draw_grid_lanes(Z, buf, G, L, pmin, step, n_grid):
-    """kernel.draw_grid for every lane (centre Z[R_CENTER], width Z[R_SIGMA], uniform
+    """grid.draw_grid for every lane (centre Z[R_CENTER], width Z[R_SIGMA], uniform
     Z[R_U]): the grid index into Z[R_J] (as a float).
 
     Lane by lane the scalar draw's operations in its order: the nearest point and the two
     early exits (every weight zero; both neighbours negligible) for all lanes at once
     (vectorised); for the lanes that go on, lane by lane, the neighbour ratios from
-    :func:`engagerl.vmath.vexp` and the weights and inverse CDF of
-    ``kernel.scan_grid``; or, where at least ``lockstep.SPREAD_MIN`` lanes go on and the
-    grid has at most ``lockstep.SPREAD_GRID`` points (the tuned presets' sigma of about 18
+    :func:`engagerl.kernels.vmath.vexp` and the weights and inverse CDF of
+    ``grid.scan_grid``; or, where at least ``lockstep.spread.SPREAD_MIN`` lanes go on and the
+    grid has at most ``lockstep.spread.SPREAD_GRID`` points (the tuned presets' sigma of about 18
     spreads every lane), the ratios for all lanes at once and the same draws for all lanes
-    at once (:func:`engagerl.lockstep.spread_lanes`). ``buf`` (n_grid) and ``G``
-    (``lockstep.G_ROWS * lockstep.GW``) are scratch space.
+    at once (:func:`engagerl.kernels.lockstep.spread.spread_lanes`). ``buf`` (n_grid) and ``G``
+    (``lockstep.spread.G_ROWS * lockstep.spread.GW``) are scratch space.
     """
     n_slow = 0
     n_deep = 0
@@ -606,18 +597,16 @@ def _kernel(rule: int, n_actions: int, n_features: int) -> Callable[..., None]:
 
 def simulate_bandits(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s_val,
                      n_actions, sigma2q_init, out_e, out_r, trace, lanes):
-    """kernel.simulate_batch for the models :func:`supports` covers, ``lanes`` runs at a time
-    (1 to ``lockstep.ROW``); the arguments as :func:`engagerl.lockstep.simulate_lockstep`'s
+    """scalar.simulate_batch for the models :func:`supports` covers, ``lanes`` runs at a time
+    (1 to ``lockstep.rows.ROW``); the arguments as
+    :func:`engagerl.kernels.lockstep.softmax.simulate_lockstep`'s
     (``sigma2q_init`` is not read: no baseline keeps sigma^2_Q). The result does not depend
     on ``lanes``."""
     F = int(s_idx.shape[0])
     if not 1 <= lanes <= ROW or not supports(opts, n_actions, F):
         raise ValueError(f"lockstep_bandits: lanes must lie in 1..{ROW} and the model and "
-                         "task be covered (lockstep_bandits.supports)")
+                         "task be covered (lockstep.bandits.supports)")
     run = _kernel(int(opts[O_SELECT]), int(n_actions), F)
     run(params, run_ids, seed, opts[O_SIGMA] == S_ARM_VAR, bool(opts[O_CACLA]), tv, a_star,
         mu_star, np.ascontiguousarray(s_val, dtype=np.float64), out_e, out_r, trace,
         int(lanes))
-
-
-__all__ = ["LANES", "N_TRACE", "RULES", "simulate_bandits", "supports"]

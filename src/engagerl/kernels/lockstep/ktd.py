@@ -1,11 +1,11 @@
 """The Kalman models (kalman-ql, kalman-uncertainty) in lockstep: KTD-Q vectorised across runs.
 
-The scalar loop (:func:`engagerl.kernel.run_agent`) runs KTD-Q's sigma-point update
-(:func:`engagerl.kernel.ktd_update`, docs/model.md#ktd-q) one run at a time: a 6 x 6
+The scalar loop (:func:`engagerl.kernels.scalar.run_agent`) runs KTD-Q's sigma-point update
+(:func:`engagerl.kernels.ktd.ktd_update`, docs/model.md#ktd-q) one run at a time: a 6 x 6
 Cholesky factor whose square roots and divisions form one long dependency chain, then 13
-sigma points and their maxima, every step. Here, as in :mod:`engagerl.lockstep`, a thread
+sigma points and their maxima, every step. Here, as in :mod:`engagerl.kernels.lockstep`, a thread
 advances a block of runs together, every number of a run one element of a row of the
-block's state ``Z`` (the layout of :mod:`engagerl.lockstep`, with the Kalman rows after
+block's state ``Z`` (the layout of :mod:`engagerl.kernels.lockstep`, with the Kalman rows after
 its own), and the update is a few loops over the lanes without branches, which the
 compiler turns into vector instructions: the square roots and divisions of 16
 factorisations at once, each lane's chain independent of its neighbours'. For the TCDS
@@ -20,7 +20,7 @@ math.sqrt calls libm, whose errno branch kept every loop holding one scalar.
 Each lane computes exactly the scalar path's operations in the scalar path's order (the
 factor's entries, the maxima scanned row by row with the same strict comparison, the sums
 term by term), and both paths take the softmax's and the width sigma's exponentials from
-:func:`engagerl.vmath.vexp`, so a run's numbers are the scalar path's bit for bit. Where the
+:func:`engagerl.kernels.vmath.vexp`, so a run's numbers are the scalar path's bit for bit. Where the
 factorisation fails in a lane ((n + kappa) P not positive definite), that lane's mean and
 covariance are left as they are, as the scalar path's ``ok = False`` branch does; the lane's
 other numbers of that step are computed and dropped.
@@ -34,8 +34,8 @@ learning step's covariance update and the decision's inflation P <- (1 + eta) P 
 loop per entry.
 
 Covered: kalman-ql and kalman-uncertainty on the grid with the task's engagement reward,
-up to ``lockstep.MAX_A`` actions and ``lockstep.MAX_F`` non-zero features
-(:func:`lockstep.supports`); every run draws from its own streams, so its result does not
+up to ``lockstep.rows.MAX_A`` actions and ``lockstep.rows.MAX_F`` non-zero features
+(:func:`lockstep.softmax.supports`); every run draws from its own streams, so its result does not
 depend on the lanes, the batch, the chunk or the threads.
 """
 
@@ -49,8 +49,7 @@ from llvmlite import ir
 from numba.core import types
 from numba.extending import intrinsic
 
-from engagerl.kernel import (
-    LOGIT_CAP,
+from engagerl.kernels.layout import (
     O_CACLA,
     O_VALUES,
     P_ALPHA_A,
@@ -62,12 +61,8 @@ from engagerl.kernel import (
     P_GAMMA,
     P_KAPPA,
     P_VAR_OBS,
-    SIGMA_FLOOR,
-    SIGMA_MAX_FRACTION,
 )
-from engagerl.lockstep import (
-    G_ROWS,
-    GW,
+from engagerl.kernels.lockstep.rows import (
     MAX_A,
     MAX_F,
     N_ROWS,
@@ -99,13 +94,18 @@ from engagerl.lockstep import (
     R_WGT,
     R_WV,
     ROW,
-    _draw_grid_block,
     record_lanes,
-    vexp,
-    vsigmoid_width,
 )
+from engagerl.kernels.lockstep.spread import G_ROWS, GW, _draw_grid_block
+from engagerl.kernels.rng import GOLDEN, mix64, stream_key, to_unit
+from engagerl.kernels.rules import (
+    LOGIT_CAP,
+    SIGMA_FLOOR,
+    SIGMA_MAX_FRACTION,
+)
+from engagerl.kernels.rules import sigmoid_width as vsigmoid_width
+from engagerl.kernels.vmath import vexp
 from engagerl.models import V_KALMAN_BONUS
-from engagerl.rng import GOLDEN, mix64, stream_key, to_unit
 from engagerl.task import (
     T_E0,
     T_EMAX,
@@ -157,7 +157,7 @@ def _tri(i: int, j: int) -> int:
 
 @numba.njit(cache=True, inline="always", error_model="numpy")
 def _ktd_block(Z, L, A):
-    """kernel.ktd_update for every lane (action Z[R_A], reward Z[R_R]), lane loops only.
+    """ktd.ktd_update for every lane (action Z[R_A], reward Z[R_R]), lane loops only.
 
     The factor, the sigma-point outputs, yhat, P_yy and the gain as the scalar update computes
     them, term by term in its order; the new v is written here for the lanes whose factor
@@ -166,7 +166,7 @@ def _ktd_block(Z, L, A):
     n = A
     for ln in range(L):
         Z[K_OK, ln] = 1.0
-    # Lower Cholesky factor of (n + kappa) P, column by column (kernel.ktd_update's order).
+    # Lower Cholesky factor of (n + kappa) P, column by column (ktd.ktd_update's order).
     for j in range(n):
         jj = K_L + _tri(j, j)
         for i in range(j, n):
@@ -298,7 +298,7 @@ def _ktd_lanes6(Z, L):
     divisions vectorised across the lanes), then one loop per sigma-point column, one for
     yhat and P_yy, one per gain entry; every loop inside a lane loop has constant bounds and
     masks instead of branches, so the compiler unrolls it and vectorises the lane loop.
-    The operations and their order are :func:`_ktd_block`'s (kernel.ktd_update's); a
+    The operations and their order are :func:`_ktd_block`'s (ktd.ktd_update's); a
     difference of a - b - c for (a - b) - c or of a zero left out, exact, is all."""
     n = TCDS_A
     for ln in range(L):
@@ -474,8 +474,8 @@ def _decide6(Z, L, f0, f1, bonus_values):
 @numba.njit(cache=True, parallel=True, error_model="numpy")
 def simulate_lockstep_ktd(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s_val,
                           n_actions, sigma2q_init, out_e, out_r, trace, lanes):
-    """kernel.simulate_batch for kalman-ql and kalman-uncertainty, ``lanes`` runs at a time
-    (1 to ``lockstep.ROW``); the signature of :func:`lockstep.simulate_lockstep`
+    """scalar.simulate_batch for kalman-ql and kalman-uncertainty, ``lanes`` runs at a time
+    (1 to ``lockstep.rows.ROW``); the signature of :func:`lockstep.softmax.simulate_lockstep`
     (``sigma2q_init`` unused: neither model reads sigma^2_Q)."""
     R = params.shape[0]
     T = a_star.shape[0]
@@ -696,6 +696,3 @@ def simulate_lockstep_ktd(params, run_ids, seed, opts, tv, a_star, mu_star, s_id
         for ln in range(min(L, R - i0)):
             out_e[i0 + ln] = (Z[R_SUME, ln] + e0) / (T + 1)
             out_r[i0 + ln] = Z[R_SUMR, ln] / (T + 1)
-
-
-__all__ = ["N_KROWS", "simulate_lockstep_ktd"]

@@ -5,7 +5,7 @@ confidence); the rest are pure functions on arrays: dropping unreliable frames
 (:func:`reliable`), cutting samples into trials between decision times (:func:`cut_trials`,
 :func:`fixed_windows`), the yaw of each object from a scene description (:func:`cube_yaws`)
 and the per-trial engagement estimates (:func:`estimate_trials`), which
-:class:`engagerl.headpose.EngagementEstimator` computes ("Head-pose channel" in
+:class:`engagerl.headpose.estimator.EngagementEstimator` computes ("Head-pose channel" in
 ``docs/model.md``).
 
 Formats (samples in ``docs/examples/``, described in ``docs/robot.md``, "Trackers"):
@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from engagerl.errors import UsageError
-from engagerl.headpose import EngagementEstimator
+from engagerl.headpose.estimator import EngagementEstimator
 
 FORMATS = ("auto", "openface", "csv", "jsonl")
 """Tracker file formats :func:`read_tracker` knows ("auto": from the name and header)."""
@@ -106,7 +106,7 @@ def yaw_towards(head: Sequence[float], target: Sequence[float]) -> float:
 
 
 @dataclass(frozen=True)
-class Scene:
+class CubeLayout:
     """Where the objects the robot points at are, as yaws seen from the person's head."""
 
     yaws: Mapping[int, float]
@@ -122,8 +122,8 @@ class Scene:
                              f"{', '.join(map(str, sorted(self.yaws)))})") from None
 
 
-def cube_yaws(scene: Mapping[str, Any]) -> Scene:
-    """The :class:`Scene` of a parsed scene description (see ``docs/robot.md``, "Scene
+def cube_yaws(scene: Mapping[str, Any]) -> CubeLayout:
+    """The :class:`CubeLayout` of a parsed scene description (see ``docs/robot.md``, "Scene
     files"): ``head = [x, y, z]`` and ``[[cube]]`` tables with ``action`` and either
     ``position = [x, y, z]`` (camera frame, any one length unit) or ``yaw`` (degrees)."""
     cubes = scene.get("cube")
@@ -162,7 +162,7 @@ def cube_yaws(scene: Mapping[str, Any]) -> Scene:
                                  "(the person's head in the camera's frame)")
             yaws[a] = yaw_towards(_point(head, "scene head"),
                                   _point(c["position"], f"scene cube {i} position"))
-    return Scene(yaws, float(sign))
+    return CubeLayout(yaws, float(sign))
 
 
 def _finite(x: object, what: str) -> float:
@@ -375,7 +375,7 @@ def read_tracker(path: str | os.PathLike[str], fmt: str = "auto") -> YawSamples:
     return reader(path)
 
 
-def read_scene(path: str | os.PathLike[str]) -> Scene:
+def read_scene(path: str | os.PathLike[str]) -> CubeLayout:
     """A scene TOML file (see :func:`cube_yaws`)."""
     try:
         import tomllib

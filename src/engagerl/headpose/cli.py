@@ -94,19 +94,19 @@ def _log_trials(log: str, scene_targets) -> tuple[np.ndarray, list[int], list[fl
 
 
 def cmd_estimate(args: argparse.Namespace) -> int:
-    from engagerl.headpose import EngagementEstimator
-    from engagerl.io import check_output_file, write_csv_atomic
-    from engagerl.models import parse_kv
-    from engagerl.task import TaskConfig, reward
-    from engagerl.trackers import (
+    from engagerl.headpose.estimator import EngagementEstimator
+    from engagerl.headpose.trackers import (
         DEFAULT_MIN_CONFIDENCE,
-        Scene,
+        CubeLayout,
         estimate_trials,
         fixed_windows,
         read_scene,
         read_tracker,
         reliable,
     )
+    from engagerl.io import check_output_file, write_csv_atomic
+    from engagerl.models import parse_kv
+    from engagerl.task import TaskConfig, reward
 
     seconds: float | None = args.trial_seconds
     target_yaw: float | None = args.target_yaw
@@ -138,7 +138,7 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     keep = reliable(samples, min_conf)
     if args.log is not None:
         scene = (read_scene(args.scene) if args.scene else
-                 Scene(dict(enumerate(task.cube_yaws, start=1))))
+                 CubeLayout(dict(enumerate(task.cube_yaws, start=1))))
         bounds, actions, targets, logged = _log_trials(args.log, scene.target)
         sign = scene.yaw_sign
     else:

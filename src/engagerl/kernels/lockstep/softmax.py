@@ -1,10 +1,10 @@
 """A block of runs in lockstep: the batched path vectorised across runs.
 
-The scalar loop (:func:`engagerl.kernel.run_agent`) computes one run at a time. Here each
+The scalar loop (:func:`engagerl.kernels.scalar.run_agent`) computes one run at a time. Here each
 thread advances up to ``LANES`` runs together, every learned quantity held as a row over the
 runs (structure of arrays), so each phase of the step is a short loop over the lanes that
 the compiler turns into vector instructions: the softmax, the exploration widths and the
-grid draw of all lanes at once. The exponential is :func:`engagerl.vmath.vexp`, plain
+grid draw of all lanes at once. The exponential is :func:`engagerl.kernels.vmath.vexp`, plain
 arithmetic that vectorises, and the scalar loop takes its exponentials from it too; every
 lane computes the scalar loop's operations in its order, so in float64 a run's numbers are
 the scalar path's bit for bit (tests/test_kernel_lockstep.py).
@@ -32,14 +32,14 @@ The lanes whose grid weights spread past the nearest point (sigma off its floor)
 together when there are at least SPREAD_MIN of them (:func:`spread_lanes`, for any block's
 rows: the Kalman models' and the baselines' blocks call it too; :func:`_spread_draw`: each
 side's points written out, so that the loop over the lanes is the only loop; grids of up
-to SPREAD_GRID points), else lane by lane, as the scalar draw does (``kernel.scan_grid``);
+to SPREAD_GRID points), else lane by lane, as the scalar draw does (``grid.scan_grid``);
 both after their exponentials were taken for all lanes, and both give the same draws.
 
 Covered: the softmax models without KTD-Q (fixed, sigma2q, hybrid, meta, meta-2) on the
 grid, with the task's engagement reward, up to MAX_A actions and MAX_F non-zero features;
 the Kalman models (kalman-ql, kalman-uncertainty) on the same tasks by
-:mod:`engagerl.lockstep_ktd`, on the same rows; the bandit baselines by
-:mod:`engagerl.lockstep_bandits`; everything else runs on the scalar path.
+:mod:`engagerl.kernels.lockstep.ktd`, on the same rows; the bandit baselines by
+:mod:`engagerl.kernels.lockstep.bandits`; everything else runs on the scalar path.
 
 float32 (``precision="float32"``, opt-in; the softmax models, not the Kalman ones): the
 same loop body, compiled a second time with every lane quantity a float32 (the body takes
@@ -50,7 +50,7 @@ are the float64 functions, so the float64 path is the same code and gives the sa
 The uniforms come from the same SplitMix64 streams, the top 24 bits of each draw times
 2^-24; the softmax subtracts the largest capped logit (float32's exp overflows past 88.7),
 which gives float64's probabilities; a run's sums of engagement and reward are float64.
-A lane whose grid weights spread draws its point by :func:`engagerl.kernel.scan_grid`, the
+A lane whose grid weights spread draws its point by :func:`engagerl.kernels.grid.scan_grid`, the
 scalar path's own, here in float32: each side's weights two at a time (two chains of
 multiplications) and a bisection of their sums (up to 41 points weigh for a lane with sigma
 near its largest, 17 % of lane-steps for ``meta`` at its tuned setting); the same
@@ -65,16 +65,8 @@ import math
 
 import numba
 import numpy as np
-from numba.core import types
-from numba.extending import overload
 
-from engagerl.kernel import (
-    _LN_GRID_TINY,
-    B_META1,
-    B_META2,
-    GRID_TINY,
-    LOGIT_CAP,
-    N_TRACE,
+from engagerl.kernels.layout import (
     O_BETA,
     O_CACLA,
     O_CONTINUOUS,
@@ -99,27 +91,82 @@ from engagerl.kernel import (
     P_SIGMA,
     P_TAU1,
     P_TAU2,
+)
+from engagerl.kernels.lockstep.precision import (
+    _fexp,
+    _reward,
+    _shifts,
+    _sigmoid_width,
+    _sums,
+    _unit,
+)
+from engagerl.kernels.lockstep.rows import (
+    MAX_A,
+    MAX_F,
+    N_ROWS,
+    R_A,
+    R_ACT,
+    R_ACTA,
+    R_ALPHA_A,
+    R_ALPHA_C,
+    R_ALPHA_Q,
+    R_BETA,
+    R_BETA_FIX,
+    R_BONUS,
+    R_C,
+    R_CENTER,
+    R_DELTA,
+    R_DQ,
+    R_E,
+    R_GAIN,
+    R_GAMMA,
+    R_H,
+    R_J,
+    R_M1,
+    R_M2,
+    R_MU,
+    R_Q,
+    R_QMAX,
+    R_QSA,
+    R_R,
+    R_RHAT,
+    R_RLONG,
+    R_RSHORT,
+    R_S2A,
+    R_S2Q,
+    R_SHIFT,
+    R_SIGMA,
+    R_SIGMA_FIX,
+    R_STEPA,
+    R_SUME,
+    R_SUMR,
+    R_TAU1,
+    R_TAU2,
+    R_THETA,
+    R_TOTAL,
+    R_U,
+    R_V,
+    R_WA,
+    R_WGT,
+    R_WQ,
+    R_WV,
+    ROW,
+    record_lanes,
+)
+from engagerl.kernels.lockstep.spread import G_ROWS, GW, _draw_grid
+from engagerl.kernels.rng import GOLDEN, mix64, stream_key
+from engagerl.kernels.rules import (
+    LOGIT_CAP,
     SIGMA_FLOOR,
     SIGMA_MAX_FRACTION,
-    SIGMOID_RATIO,
-    TR_A,
-    TR_BETA,
-    TR_E,
-    TR_EHAT,
-    TR_R,
-    TR_SIGMA,
-    TR_THETA,
-    left_ratio,
     meta_learn,
-    right_ratio,
     saturation_point,
-    scan_grid,
-    step_ratio,
     td_errors,
 )
-from engagerl.kernel import sigmoid_width as vsigmoid_width
 from engagerl.models import (
     B_FIXED,
+    B_META1,
+    B_META2,
     S_FIXED,
     S_KALMAN,
     S_META1,
@@ -132,7 +179,6 @@ from engagerl.models import (
     V_Q,
     V_Q_SIGMA2,
 )
-from engagerl.rng import GOLDEN, mix64, stream_key, to_unit
 from engagerl.task import (
     T_E0,
     T_EMAX,
@@ -145,14 +191,7 @@ from engagerl.task import (
     T_STEP,
     T_WIDTH,
     reengagement,
-    reward,
 )
-from engagerl.vmath import _fma, _int_bits_as_float, vexp
-
-LANES = 16
-"""Runs per block (per thread at a time): four 256-bit vectors of float64 (measured on the
-2-core machine, 2 threads, R = 10 000: meta 3.26e7 agent-steps/s with 16 lanes, 3.16e7
-with 8; fixed 1.97e7 and 1.87e7)."""
 
 
 def supports(opts: np.ndarray, n_actions: int, n_features: int) -> bool:
@@ -162,491 +201,12 @@ def supports(opts: np.ndarray, n_actions: int, n_features: int) -> bool:
     if not (opts[O_SELECT] == SEL_SOFTMAX and not opts[O_HEADPOSE] and not opts[O_CONTINUOUS]
             and not opts[O_NEED_ARMS] and n_actions <= MAX_A and n_features <= MAX_F):
         return False
-    if opts[O_KALMAN]:  # kalman-ql, kalman-uncertainty: engagerl.lockstep_ktd
+    if opts[O_KALMAN]:  # kalman-ql, kalman-uncertainty: engagerl.kernels.lockstep.ktd
         return bool(opts[O_VALUES] in (V_KALMAN_BONUS, V_KALMAN_UNCERTAINTY)
                     and opts[O_SIGMA] == S_KALMAN and opts[O_BETA] == B_FIXED
                     and not (opts[O_NEED_S2Q] or opts[O_NEED_M1] or opts[O_NEED_M2]))
     return bool(opts[O_VALUES] in (V_Q, V_Q_SIGMA2)
                 and opts[O_SIGMA] in (S_FIXED, S_SIGMA2Q, S_SIGMA2Q_META1, S_META1, S_META2))
-
-
-# ---------------------------------------------------------------------------------------
-# float32 (``precision="float32"``): the same block loop with every lane quantity a float32,
-# twice the lanes to a vector register. The helpers below are chosen by the type of their
-# arguments (numba.extending.overload), so that one loop body serves both precisions: with
-# float64 arguments each is the float64 function above, unchanged.
-_F32 = np.float32
-_LOG2E_32 = _F32(1.4426950408889634)
-_LN2_HI_32 = _F32(0.693145751953125)  # 15 significant bits: n * hi is exact for |n| < 2^9
-_LN2_LO_32 = _F32(math.log(2.0) - 0.693145751953125)
-_SHIFTER_32 = _F32(12582912.0)  # 1.5 * 2^23: adding it rounds to an integer
-_EXP_LO_32 = _F32(-104.0)  # below -103.98 exp rounds to 0 in float32
-_EXP_HI_32 = _F32(89.0)  # above 88.73 it overflows to inf
-_TAYLOR_32 = tuple(_F32(1.0 / math.factorial(n)) for n in range(8))
-_UNIT_24 = _F32(2.0 ** -24)
-
-
-@numba.njit(cache=True, inline="always", error_model="numpy")
-def vexp32(x):
-    """exp(x) of a float32, in float32 arithmetic only (so loops over it vectorise), within
-    a few float32 ulp of the exact value.
-
-    As :func:`vexp`: x = k ln 2 + r with |r| <= ln 2 / 2 (ln 2 in two float32 parts), exp(r)
-    by its Taylor polynomial to degree 7 (truncation below 6e-9 relative, a tenth of a
-    float32 ulp) in fused multiply-adds, times 2^k built from the exponent bits in two
-    halves (gradual underflow and overflow to inf as in libm's expf). NaN gives NaN.
-    """
-    x = min(max(x, _EXP_LO_32), _EXP_HI_32)
-    kf = (x * _LOG2E_32 + _SHIFTER_32) - _SHIFTER_32
-    r = (x - kf * _LN2_HI_32) - kf * _LN2_LO_32
-    c = _TAYLOR_32
-    p = _fma(c[7], r, c[6])
-    p = _fma(p, r, c[5])
-    p = _fma(p, r, c[4])
-    p = _fma(p, r, c[3])
-    p = _fma(p, r, c[2])
-    p = _fma(p, r, c[1])
-    p = _fma(p, r, c[0])
-    k = np.int32(kf)
-    k1 = k >> np.int32(1)
-    k2 = k - k1
-    # (numba widens int32 arithmetic to int64: the exponent fields as int32 again)
-    s1 = _int_bits_as_float(np.int32((k1 + np.int32(127)) << np.int32(23)))
-    s2 = _int_bits_as_float(np.int32((k2 + np.int32(127)) << np.int32(23)))
-    return p * s1 * s2
-
-
-def _fexp(x):  # pragma: no cover - typed by its overload only
-    raise NotImplementedError
-
-
-@overload(_fexp, inline="always")
-def _fexp_by_type(x):
-    """exp in the precision of x: :func:`vexp32` for a float32, :func:`vexp` otherwise."""
-    if x == types.float32:
-        return lambda x: vexp32(x)
-    return lambda x: vexp(x)
-
-
-def _sigmoid_width(sigma_max, x):  # pragma: no cover - typed by its overload only
-    raise NotImplementedError
-
-
-@overload(_sigmoid_width, inline="always")
-def _sigmoid_width_by_type(sigma_max, x):
-    """:func:`vsigmoid_width` in the precision of x."""
-    if x == types.float32:
-        one = _F32(1.0)
-        ratio = _F32(SIGMOID_RATIO)
-        return lambda sigma_max, x: sigma_max / (one + ratio * vexp32(x))
-    return lambda sigma_max, x: vsigmoid_width(sigma_max, x)
-
-
-def _reward(e, e_prev, lam, e_min, e_max):  # pragma: no cover - typed by its overload only
-    raise NotImplementedError
-
-
-@overload(_reward, inline="always")
-def _reward_by_type(e, e_prev, lam, e_min, e_max):
-    """task.reward in the precision of e."""
-    if e == types.float32:
-        half_ = _F32(0.5)
-        one = _F32(1.0)
-        two = _F32(2.0)
-
-        def reward32(e, e_prev, lam, e_min, e_max):
-            half = half_ * (e_max - e_min)
-            centre = e_min + half
-            return (one - lam) * (e - centre) / half + lam * two * (e - e_prev)
-        return reward32
-    return lambda e, e_prev, lam, e_min, e_max: reward(e, e_prev, lam, e_min, e_max)
-
-
-def _unit(ft, z):  # pragma: no cover - typed by its overload only
-    raise NotImplementedError
-
-
-@overload(_unit, inline="always")
-def _unit_by_type(ft, z):
-    """A uniform in [0, 1) of type ``ft`` from the 64 bits z: rng.to_unit's 53 bits for
-    float64; for float32 the top 24 bits times 2^-24 (exact, at most 1 - 2^-24: a float64
-    uniform rounded to float32 would reach 1.0)."""
-    if ft.instance_type == types.float32:
-        return lambda ft, z: _F32(np.int64(z >> np.uint64(40))) * _UNIT_24
-    return lambda ft, z: to_unit(z)
-
-
-def _shifts(ft):  # pragma: no cover - typed by its overload only
-    raise NotImplementedError
-
-
-@overload(_shifts, inline="always")
-def _shifts_by_type(ft):
-    """Whether the softmax of this precision subtracts the largest (capped) logit before its
-    exponentials. float64 does not (Eq. 3 as the original, LOGIT_CAP keeping each term
-    finite); float32 does, since its exponential overflows past 88.7 and loses precision
-    below -87 (subnormals): the probabilities are the same as float64's unshifted ones
-    (each logit capped at LOGIT_CAP as there), up to rounding."""
-    if ft.instance_type == types.float32:
-        return lambda ft: True
-    return lambda ft: False
-
-
-# ---------------------------------------------------------------------------------------
-# The block loop.
-#
-# Every number a lane keeps is one element of a single array ``Z`` of rows of ROW floats
-# (row r, lane ln at Z[r, ln]), the rows at fixed offsets (the R_* constants). With one
-# array and a constant row length, the compiler sees that two rows never overlap (their
-# distance is a multiple of ROW known at compile time) and vectorises every lane loop
-# without run-time overlap checks; with one array per quantity it needs a check per pair
-# of arrays, gives up past eight of them, and the loop stays scalar. The lane count is a
-# run-time argument (<= ROW) so that the lane loops are vectorised rather than unrolled.
-# The lane loops hold no branches: each value is computed and the lane's one selected.
-ROW = 16
-"""Row length of the block's state (the largest lane count)."""
-MAX_A = 8
-"""Actions the lockstep path covers (more: the scalar path)."""
-MAX_F = 4
-"""Non-zero state features it covers."""
-
-(R_RSHORT, R_RLONG, R_RHAT, R_M1, R_M2, R_E, R_R, R_V, R_TOTAL, R_BETA, R_SIGMA, R_THETA,
- R_SUME, R_SUMR, R_CENTER, R_U, R_S2A, R_QMAX, R_QSA, R_ACTA, R_DQ, R_DELTA, R_STEPA, R_C,
- R_A, R_J, R_D0, R_RAT, R_LRAT, R_Q2, R_SLOW, R_W) = range(32)
-(R_GAMMA, R_ALPHA_Q, R_ALPHA_C, R_ALPHA_A, R_BETA_FIX, R_SIGMA_FIX, R_GAIN, R_BONUS, R_MU,
- R_TAU1, R_TAU2) = range(32, 43)
-R_SHIFT = 43  # (float32) the softmax's largest capped logit
-R_H = 44  # the task's re-engagement H of each lane's parameter
-R_Q = 48
-R_ACT = R_Q + MAX_A
-R_S2Q = R_ACT + MAX_A
-R_WGT = R_S2Q + MAX_A
-R_WV = R_WGT + MAX_A
-R_WQ = R_WV + MAX_F
-R_WA = R_WQ + MAX_A * MAX_F
-N_ROWS = R_WA + MAX_A * MAX_F
-
-
-@numba.njit(cache=True, inline="always", error_model="numpy")
-def record_lanes(trace, Z, i0, n, t):
-    """Write step t's trace column (t + 1) of the block's first n lanes, runs i0.."""
-    col = t + 1
-    for ln in range(n):
-        trace[TR_E, i0 + ln, col] = Z[R_E, ln]
-        trace[TR_EHAT, i0 + ln, col] = Z[R_E, ln]
-        trace[TR_R, i0 + ln, col] = Z[R_R, ln] if t >= 0 else 0.0
-        trace[TR_A, i0 + ln, col] = Z[R_A, ln] + 1
-        trace[TR_THETA, i0 + ln, col] = Z[R_THETA, ln]
-        trace[TR_BETA, i0 + ln, col] = Z[R_BETA, ln]
-        trace[TR_SIGMA, i0 + ln, col] = Z[R_SIGMA, ln]
-
-
-# ---------------------------------------------------------------------------------------
-# The spread lanes' grid draw, all lanes at once.
-SPREAD_GRID = 41
-"""Largest grid (points) the all-lanes spread draw covers (the TCDS task's 41); larger grids
-draw their spread lanes one at a time."""
-SPREAD_MIN = 8
-"""The spread draw takes a block's lanes together when at least this many are spread: it
-costs about as much whatever their number (every column of a block of 16), where the
-draw lane by lane costs about an eighth of that per spread lane (measured at sigma 20 on
-the TCDS grid: 47 ns a lane together, about 100 ns alone)."""
-_SPREAD_PAIRS = SPREAD_GRID // 2  # pairs of points per side: SPREAD_GRID - 1 points
-# The spread draw's scratch: rows of 2 ROW columns. Per side, column v < ROW is lane v's
-# right side and column ROW + v its left side ("side columns"); the per-lane rows use the
-# first ROW columns.
-(V_RAT, V_Q2, V_CAP, V_T, V_N, V_THR, V_CNT, G_J0, G_U, G_SLOW, G_OUT, G_TGT) = range(12)
-V_S = 12
-G_ROWS = V_S + 2 * _SPREAD_PAIRS + 1
-GW = 2 * ROW
-"""The spread draw's scratch: G_ROWS rows of GW columns, flat (G_ROWS * GW floats in the
-block's precision): with the row length a constant and every loop of a constant length,
-the compiler proves the rows apart, as for the block's own rows (``ROW``)."""
-
-
-def _spread_source(pairs: int) -> str:
-    """Source of the all-lanes spread draw: :func:`engagerl.kernel.scan_grid` for every lane
-    at once, each side of each lane a column of G, the side's weights written out point by
-    point (``pairs`` pairs of points) so that the loop over the columns is the only loop
-    and vectorises.
-
-    Column by column the same numbers as scan_grid's side, in its order: the two chains of
-    weights from the neighbour ratio, each pair's sum added to the sum before it, the sums
-    ``S_k`` in rows V_S + k. Where scan_grid stops (the side's end, the first weight below
-    ``tiny``), the point and every one after it are masked out instead (its sum is not
-    taken, and it is not counted). Its bisections become counts of the sums on the near
-    side of the target (the sums never decrease, so the count is the point the bisection
-    finds: left, S_k <= sl - target; right, S_k < target - (sl + 1)); its branches become
-    selects. Exact: scan_grid's draw in every case, NaN weights included
-    (tests/test_float32.py).
-    """
-    lines = [
-        "def spread_draw(G, tiny, last):",
-        "    zero = tiny - tiny",
-        "    one = tiny / tiny",
-        "    for v in range(GW):",
-        "        q2 = G[(V_Q2) * GW + v]",
-        "        q4 = (q2 * q2) * (q2 * q2)",
-        "        r = G[(V_RAT) * GW + v]",
-        "        wa = r",
-        "        wb = r * (r * q2)",
-        "        pa = (r * r) * (q2 * (q2 * q2))",
-        "        pb = pa * (q2 * q2)",
-        "        cap = G[(V_CAP) * GW + v]",
-        "        t = zero",
-        "        n = zero",
-        "        on = one",
-        "        k = zero",
-    ]
-    for i in range(pairs):
-        lines += [
-            "        oka = (on != zero) & (k < cap) & (not (wa < tiny))",
-            "        okb = oka & (k + one < cap) & (not (wb < tiny))",
-            "        odd = t + wa",
-            "        even = t + (wa + wb)",
-            f"        G[(V_S + {2 * i + 1}) * GW + v] = odd",
-            f"        G[(V_S + {2 * i + 2}) * GW + v] = even",
-            "        t = even if okb else (odd if oka else t)",
-            "        n += (one if oka else zero) + (one if okb else zero)",
-            "        on = one if okb else zero",
-        ]
-        if i < pairs - 1:
-            lines += ["        wa *= pa", "        wb *= pb", "        pa *= q4",
-                      "        pb *= q4", "        k += one + one"]
-    lines += [
-        "        G[(V_T) * GW + v] = t",
-        "        G[(V_N) * GW + v] = n",
-        "    for ln in range(ROW):",
-        "        sl = G[(V_T) * GW + ROW + ln]",
-        "        target = G[(G_U) * GW + ln] * ((sl + one) + G[(V_T) * GW + ln])",
-        "        G[(G_TGT) * GW + ln] = target",
-        "        G[(V_THR) * GW + ln] = target - (sl + one)",
-        "        G[(V_THR) * GW + ROW + ln] = sl - target",
-        "    for v in range(GW):",
-        "        thr = G[(V_THR) * GW + v]",
-        "        n = G[(V_N) * GW + v]",
-        "        left = v >= ROW",
-        "        c = zero",
-        "        k = one",
-    ]
-    for i in range(1, 2 * pairs + 1):
-        lines += [
-            f"        s = G[(V_S + {i}) * GW + v]",
-            "        c += one if (k <= n) & (((s <= thr) & left) | ((s < thr) & (not left))) "
-            "else zero",
-        ]
-        if i < 2 * pairs:
-            lines.append("        k += one")
-    lines += [
-        "        G[(V_CNT) * GW + v] = c",
-        "    for ln in range(ROW):",
-        "        sl = G[(V_T) * GW + ROW + ln]",
-        "        nl = G[(V_N) * GW + ROW + ln]",
-        "        nr = G[(V_N) * GW + ln]",
-        "        j0 = G[(G_J0) * GW + ln]",
-        "        target = G[(G_TGT) * GW + ln]",
-        "        j = j0 + min(G[(V_CNT) * GW + ln] + one, nr)",
-        "        j = j0 if target <= sl + one else j",
-        "        jl = j0 - one - min(G[(V_CNT) * GW + ROW + ln], nl - one)",
-        "        j = jl if (target <= sl) & (nl > zero) else j",
-        "        j = last if target != target else j",
-        "        G[(G_OUT) * GW + ln] = j if G[(G_SLOW) * GW + ln] != zero else j0",
-    ]
-    return "\n".join(lines) + "\n"
-
-
-def _make_spread_draw(pairs: int):
-    names = {k: v for k, v in globals().items() if k.startswith(("V_", "G_"))}
-    names["ROW"] = ROW
-    names["GW"] = GW
-    exec(compile(_spread_source(pairs), f"<engagerl.lockstep spread draw, {pairs} pairs>",
-                 "exec"), names)
-    # A function of its own, not inlined into the block loop, whose compilation it slows.
-    # (Generated code has no source file to cache by; the callers' caches hold it.)
-    return numba.njit(error_model="numpy")(names["spread_draw"])
-
-
-_spread_draw = _make_spread_draw(_SPREAD_PAIRS)
-"""spread_draw(G, tiny, last): the grid index of every lane into G[G_OUT] (as a float),
-from each side column's ratio V_RAT (the right neighbour's for lane v, the left one's for
-ROW + v), q2 V_Q2 and number of points V_CAP, the nearest point G_J0 and the uniform
-G_U; a lane whose G_SLOW is 0 keeps G_J0. ``tiny`` GRID_TINY and ``last`` n_grid - 1 in
-the precision of G. Covers grids of up to SPREAD_GRID points."""
-
-
-@numba.njit(cache=True, inline="always", error_model="numpy")
-def spread_lanes(Z, u, G, L, r_j, r_right, r_left, r_q2, r_slow, tiny, last):
-    """A block's spread lanes drawn all at once by :func:`_spread_draw`, for any layout of
-    the block's rows: lane ln's nearest point Z[r_j, ln] (where its draw goes), its
-    neighbour ratios Z[r_right, ln] and Z[r_left, ln], its q2 Z[r_q2, ln], whether it is
-    spread Z[r_slow, ln] (a lane that is not keeps its nearest point) and its uniform u[ln].
-    The inputs are copied into G (G_ROWS * GW floats, a separate array so that the draw's
-    loops read and write one array's fixed rows), the draws back into Z.
-    ``tiny`` and ``last`` (n_grid - 1) are in the precision of Z."""
-    for ln in range(L):
-        j0 = Z[r_j, ln]
-        G[V_RAT * GW + ln] = Z[r_right, ln]
-        G[V_RAT * GW + ROW + ln] = Z[r_left, ln]
-        G[V_Q2 * GW + ln] = Z[r_q2, ln]
-        G[V_Q2 * GW + ROW + ln] = Z[r_q2, ln]
-        G[V_CAP * GW + ln] = last - j0
-        G[V_CAP * GW + ROW + ln] = j0
-        G[G_J0 * GW + ln] = j0
-        G[G_U * GW + ln] = u[ln]
-        G[G_SLOW * GW + ln] = Z[r_slow, ln]
-    _spread_draw(G, tiny, last)
-    for ln in range(L):
-        Z[r_j, ln] = G[G_OUT * GW + ln]
-
-
-@numba.njit(cache=True, inline="always", error_model="numpy")
-def _draw_grid_block(Z, u, buf, G, L, pmin, step, n_grid):
-    """kernel.draw_grid for every lane: the grid index into Z[R_J] (as a float).
-
-    Lane by lane the same operations as the scalar draw. Its tests and exponentials are
-    taken for all lanes at once (vectorised); the common case (both neighbours of the
-    nearest point negligible) needs nothing more, and the rare ones (every weight zero, or
-    the right neighbour's ratio zero) are taken lane by lane. A lane whose
-    neighbours carry weight then builds its weights from the neighbour ratios and finds the
-    first cumulative weight reaching u (``kernel.scan_grid``, lane by lane: the lanes'
-    weights span different grid points), or, where at least SPREAD_MIN lanes do and the
-    grid has at most SPREAD_GRID points, every lane at once with the same numbers
-    (:func:`spread_lanes`). ``buf`` (n_grid) and ``G`` (G_ROWS * GW) are scratch space.
-    """
-    n_slow = 0
-    n_deep = 0
-    for ln in range(L):
-        center = Z[R_CENTER, ln]
-        sg = Z[R_SIGMA, ln]
-        jj = math.floor((center - pmin) / step + 0.5)
-        jj = min(max(jj, 0.0), n_grid - 1.0)
-        d0 = pmin + jj * step - center
-        inv2s2 = 1.0 / (2.0 * sg * sg)
-        peak = -d0 * d0 * inv2s2
-        deep = peak < -700.0  # (then exp(peak) may underflow to 0: every weight is 0)
-        fast = (step * step - 2.0 * abs(d0) * step) * inv2s2 > _LN_GRID_TINY
-        Z[R_J, ln] = jj
-        Z[R_SLOW, ln] = 0.0 if fast else 1.0
-        Z[R_W, ln] = inv2s2
-        Z[R_D0, ln] = d0
-        Z[R_C, ln] = peak
-        n_slow += 0 if fast else 1
-        n_deep += 1 if deep else 0
-    if n_deep > 0:  # rare: the lanes whose every weight underflows draw the last point
-        for ln in range(L):
-            peak = Z[R_C, ln]
-            if peak < -700.0 and vexp(peak) == 0.0:
-                Z[R_J, ln] = n_grid - 1.0
-                n_slow -= 1 if Z[R_SLOW, ln] != 0.0 else 0
-                Z[R_SLOW, ln] = 0.0
-    if n_slow == 0:
-        return
-    for ln in range(L):
-        Z[R_RAT, ln] = right_ratio(Z[R_D0, ln], step, Z[R_W, ln])
-        Z[R_Q2, ln] = step_ratio(step, Z[R_W, ln])
-    if n_grid <= SPREAD_GRID and n_slow >= SPREAD_MIN:
-        for ln in range(L):
-            Z[R_LRAT, ln] = left_ratio(Z[R_RAT, ln], Z[R_Q2, ln], Z[R_D0, ln], step, Z[R_W, ln])
-        spread_lanes(Z, u, G, L, R_J, R_RAT, R_LRAT, R_Q2, R_SLOW, GRID_TINY,
-                     float(n_grid - 1))
-        return
-    for ln in range(L):
-        if Z[R_SLOW, ln] != 0.0:
-            right = Z[R_RAT, ln]
-            q2 = Z[R_Q2, ln]
-            left = left_ratio(right, q2, Z[R_D0, ln], step, Z[R_W, ln])
-            Z[R_J, ln] = scan_grid(buf, 0, int(Z[R_J, ln]), right, left, q2, u[ln], n_grid,
-                                   GRID_TINY)
-
-
-_GRID_TINY_32 = _F32(GRID_TINY)
-_LN_GRID_TINY_32 = _F32(_LN_GRID_TINY)
-
-
-@numba.njit(cache=True, inline="always", error_model="numpy")
-def _draw_grid_block32(Z, u, buf, G, L, pmin, step, n_grid):
-    """:func:`_draw_grid_block` in float32 (Z, u, buf, G, pmin and step float32).
-
-    The same steps, with two differences. The test for "every weight underflows" keeps
-    float64's threshold (the nearest point's log-weight below about -745, taken with
-    :func:`vexp` in float64), so that float32's earlier underflow (-104) does not send a
-    lane to the last point where float64 would draw the nearest one. The left neighbour's
-    ratio is always its own exponential (float64 divides q2 by the right one's, which in
-    float32 could be a quotient of subnormals).
-    """
-    zero = _F32(0.0)
-    one = _F32(1.0)
-    two = _F32(2.0)
-    half = _F32(0.5)
-    last = _F32(n_grid - 1)
-    n_slow = 0
-    n_deep = 0
-    for ln in range(L):
-        center = Z[R_CENTER, ln]
-        sg = Z[R_SIGMA, ln]
-        jj = _F32(math.floor((center - pmin) / step + half))
-        jj = min(max(jj, zero), last)
-        d0 = pmin + jj * step - center
-        inv2s2 = one / (two * sg * sg)
-        peak = -d0 * d0 * inv2s2
-        deep = peak < _F32(-700.0)
-        fast = (step * step - two * abs(d0) * step) * inv2s2 > _LN_GRID_TINY_32
-        Z[R_J, ln] = jj
-        Z[R_SLOW, ln] = zero if fast else one
-        Z[R_W, ln] = inv2s2
-        Z[R_D0, ln] = d0
-        Z[R_C, ln] = peak
-        n_slow += 0 if fast else 1
-        n_deep += 1 if deep else 0
-    if n_deep > 0:  # rare: the lanes whose every weight underflows (in float64) draw the last
-        for ln in range(L):
-            peak = Z[R_C, ln]
-            if peak < _F32(-700.0) and vexp(np.float64(peak)) == 0.0:
-                Z[R_J, ln] = last
-                n_slow -= 1 if Z[R_SLOW, ln] != zero else 0
-                Z[R_SLOW, ln] = zero
-    if n_slow == 0:
-        return
-    for ln in range(L):
-        d0 = Z[R_D0, ln]
-        inv2s2 = Z[R_W, ln]
-        Z[R_RAT, ln] = vexp32(-(two * d0 * step + step * step) * inv2s2)  # w[j0+1] / w[j0]
-        Z[R_LRAT, ln] = vexp32((two * d0 * step - step * step) * inv2s2)  # w[j0-1] / w[j0]
-        Z[R_Q2, ln] = vexp32(-two * step * step * inv2s2)
-    if n_grid <= SPREAD_GRID and n_slow >= SPREAD_MIN:
-        spread_lanes(Z, u, G, L, R_J, R_RAT, R_LRAT, R_Q2, R_SLOW, _GRID_TINY_32, last)
-        return
-    for ln in range(L):
-        if Z[R_SLOW, ln] != zero:
-            Z[R_J, ln] = scan_grid(buf, 0, int(Z[R_J, ln]), Z[R_RAT, ln], Z[R_LRAT, ln],
-                                   Z[R_Q2, ln], u[ln], n_grid, _GRID_TINY_32)
-
-
-def _draw_grid(Z, u, buf, G, L, pmin, step, n_grid):  # pragma: no cover - typed by its overload
-    raise NotImplementedError
-
-
-@overload(_draw_grid, inline="always")
-def _draw_grid_by_type(Z, u, buf, G, L, pmin, step, n_grid):
-    """The grid draw in the precision of Z."""
-    if Z.dtype == types.float32:
-        return lambda Z, u, buf, G, L, pmin, step, n_grid: _draw_grid_block32(
-            Z, u, buf, G, L, pmin, step, n_grid)
-    return lambda Z, u, buf, G, L, pmin, step, n_grid: _draw_grid_block(
-        Z, u, buf, G, L, pmin, step, n_grid)
-
-
-def _sums(Z):  # pragma: no cover - typed by its overload only
-    raise NotImplementedError
-
-
-@overload(_sums, inline="always")
-def _sums_by_type(Z):
-    """The float64 rows (R_SUME, R_SUMR) a block sums its runs' engagement and reward in:
-    Z itself for float64, a small float64 array beside a float32 Z."""
-    if Z.dtype == types.float32:
-        return lambda Z: np.zeros((R_SUMR + 1, ROW))
-    return lambda Z: Z
 
 
 PRECISIONS = {"float64": np.float64, "float32": np.float32}
@@ -657,7 +217,7 @@ number a lane keeps and computes with; a run's means are summed in float64 in bo
 def simulate_lockstep(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s_val,
                       n_actions, sigma2q_init, out_e, out_r, trace, lanes,
                       precision="float64"):
-    """kernel.simulate_batch for the models :func:`supports` covers, ``lanes`` runs at a time
+    """scalar.simulate_batch for the models :func:`supports` covers, ``lanes`` runs at a time
     (1 to :data:`ROW`), in ``precision`` (:data:`PRECISIONS`); the result does not depend on
     ``lanes``. out_e, out_r and trace are float64 arrays in either precision."""
     if precision not in PRECISIONS:
@@ -1235,7 +795,3 @@ def _block_loop(params, run_ids, seed, opts, tv, a_star, mu_star, s_idx, s_val, 
         for ln in range(min(L, R - i0)):
             out_e[i0 + ln] = (acc[R_SUME, ln] + e0) / (T + 1)
             out_r[i0 + ln] = acc[R_SUMR, ln] / (T + 1)
-
-
-__all__ = ["LANES", "MAX_A", "MAX_F", "N_TRACE", "ROW", "simulate_lockstep",
-           "supports", "vexp"]

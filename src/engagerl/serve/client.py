@@ -1,6 +1,6 @@
 """A small client of ``engagerl serve`` (standard library only: urllib, json).
 
->>> from engagerl.client import Client
+>>> from engagerl.serve.client import Client
 >>> c = Client("http://127.0.0.1:8750")                  # token="..." for --token-file servers
 >>> s = c.create(model="meta", preset="tcds-best", seed=1)
 >>> d = s.decision                                     # {"action": 3, "param": 0.0}
@@ -18,7 +18,6 @@ be copied alone next to a robot's control code (Python 3.8+).
 from __future__ import annotations
 
 import json
-import urllib.error
 import urllib.request
 from typing import Any
 
@@ -64,20 +63,20 @@ class Client:
         """Every session's summary."""
         return list(self.request("GET", "/sessions")["sessions"])
 
-    def create(self, **settings: Any) -> Session:
+    def create(self, **settings: Any) -> RemoteSession:
         """A new session: ``model`` with ``preset`` and/or ``params``, or ``experiment``;
         ``seed``; options (``cacla``, ``sigma_trend``, ``n_actions``, ``sampling``,
         ``headpose``, ``label``), as the server's ``POST /sessions`` takes them."""
         out = self.request("POST", "/sessions", settings)
-        return Session(self, out["id"], out["decision"], int(out["step"]))
+        return RemoteSession(self, out["id"], out["decision"], int(out["step"]))
 
-    def session(self, sid: str) -> Session:
+    def session(self, sid: str) -> RemoteSession:
         """An existing session (after a restart of the robot's program, say)."""
         out = self.request("GET", f"/sessions/{sid}")
-        return Session(self, sid, out["decision"], int(out["step"]))
+        return RemoteSession(self, sid, out["decision"], int(out["step"]))
 
 
-class Session:
+class RemoteSession:
     """One session on the server; :attr:`decision` is the one the robot should execute."""
 
     def __init__(self, client: Client, sid: str, decision: dict[str, Any], step: int) -> None:

@@ -17,10 +17,10 @@ the task, meta-learn, learn, decide) as small pure functions of the step's numbe
 :func:`softmax_beta`, :func:`exploration_width`, and the task's in :mod:`engagerl.task`).
 
 One :class:`Mode` record tells :func:`run_agent` whether it runs a batch, a replay or the
-online agent. :mod:`engagerl.lockstep` computes a block of runs at once, vectorised across
+online agent. :mod:`engagerl.kernels.lockstep` computes a block of runs at once, vectorised across
 the runs, for the models it covers.
 
-Every run draws from its own counter-based streams (:mod:`engagerl.rng`), so its result is
+Every run draws from its own counter-based streams (:mod:`engagerl.kernels.rng`), so its result is
 the same alone or in a batch of any size, on any number of threads.
 """
 
@@ -32,27 +32,108 @@ from typing import NamedTuple
 import numba
 import numpy as np
 
-from engagerl.headpose import headpose_respond
-from engagerl.models import (
-    B_META1,
-    B_META2,
-    PARAM_INDEX,
-    S_ARM_VAR,
-    S_EPSILON,
-    S_FIXED,
-    S_KALMAN,
-    S_META1,
-    S_SIGMA2Q,
-    S_SIGMA2Q_META1,
-    SEL_DTS,
-    SEL_EPSILON,
-    SEL_SOFTMAX,
-    SEL_SWUCB,
-    V_KALMAN_BONUS,
-    V_KALMAN_UNCERTAINTY,
-    V_Q_SIGMA2,
+from engagerl.kernels.grid import draw_grid, grid_logprob
+from engagerl.kernels.headpose import headpose_respond
+from engagerl.kernels.ktd import ktd_update
+from engagerl.kernels.layout import (
+    C_A,
+    C_ARM_T,
+    C_BETA,
+    C_DELTA,
+    C_DELTA_Q,
+    C_E,
+    C_E_HAT,
+    C_EPS_SCALE,
+    C_J,
+    C_M1,
+    C_M2,
+    C_MU_TAB,
+    C_R_HAT,
+    C_R_LONG,
+    C_R_SHORT,
+    C_SIGMA,
+    C_THETA,
+    C_V,
+    N_REPLAY,
+    N_SCALARS,
+    O_BETA,
+    O_CACLA,
+    O_CONTINUOUS,
+    O_HEADPOSE,
+    O_KALMAN,
+    O_NEED_ARMS,
+    O_NEED_M1,
+    O_NEED_M2,
+    O_NEED_S2Q,
+    O_SELECT,
+    O_SIGMA,
+    O_SIGMA_TREND,
+    O_VALUES,
+    P_ALPHA_A,
+    P_ALPHA_C,
+    P_ALPHA_Q,
+    P_BANDIT_DISCOUNT,
+    P_BETA,
+    P_BONUS,
+    P_EPS0,
+    P_EPS_DECAY,
+    P_EPS_MIN,
+    P_ETA,
+    P_GAIN,
+    P_GAMMA,
+    P_KAPPA,
+    P_MU,
+    P_SIGMA,
+    P_TAU1,
+    P_TAU2,
+    P_TS_SCALE,
+    P_UCB_C,
+    P_VAR_OBS,
+    P_WINDOW,
+    RP_ACT,
+    RP_BETA,
+    RP_DELTA,
+    RP_DELTA_Q,
+    RP_KCOV,
+    RP_KV,
+    RP_LL_A,
+    RP_LL_P,
+    RP_META,
+    RP_META2,
+    RP_PA,
+    RP_Q,
+    RP_R_HAT,
+    RP_R_MID,
+    RP_R_SHORT,
+    RP_S2Q,
+    RP_SIGMA,
+    RP_V,
+    TR_A,
+    TR_BETA,
+    TR_E,
+    TR_EHAT,
+    TR_R,
+    TR_SIGMA,
+    TR_THETA,
+    vec_layout,
 )
-from engagerl.rng import GOLDEN, mix64, stream_key, to_unit, zig_normal
+from engagerl.kernels.rng import GOLDEN, mix64, stream_key, to_unit
+from engagerl.kernels.rules import (
+    LOGIT_CAP,
+    PROB_FLOOR,
+    SIGMA_MAX_FRACTION,
+    actor_step,
+    exploration_width,
+    meta_learn,
+    s2q_update,
+    saturation_point,
+    softmax_beta,
+    softmax_value,
+    td_errors,
+)
+from engagerl.kernels.select import select_baseline
+from engagerl.kernels.vmath import vexp
+from engagerl.models import S_EPSILON, SEL_EPSILON, SEL_SOFTMAX, SEL_SWUCB
 from engagerl.task import (
     T_E0,
     T_EMAX,
@@ -68,83 +149,6 @@ from engagerl.task import (
     reengagement,
     reward,
 )
-from engagerl.vmath import vexp
-
-# Parameter columns (same order as models.PARAM_NAMES).
-P_BETA, P_GAMMA, P_ALPHA_Q, P_ALPHA_C, P_ALPHA_A, P_SIGMA, P_GAIN, P_BONUS = range(8)
-P_ETA, P_KAPPA, P_VAR_OBS, P_TAU1, P_TAU2, P_MU = range(8, 14)
-# The baselines' parameters (docs/baselines.md).
-P_EPS0, P_EPS_DECAY, P_EPS_MIN, P_BANDIT_DISCOUNT, P_UCB_C, P_WINDOW, P_TS_SCALE = range(14, 21)
-assert PARAM_INDEX["mu"] == P_MU and PARAM_INDEX["ts_scale"] == P_TS_SCALE
-
-# Option flags (int vector `opts`).
-O_VALUES, O_BETA, O_SIGMA, O_KALMAN, O_CACLA, O_CONTINUOUS, O_HEADPOSE = range(7)
-# Which optional learners to run: a model that does not read a quantity skips it (a replay
-# computes them all). Besides saving work, this keeps the hot loop away from quantities
-# that decay geometrically into subnormal numbers, on which arithmetic is ~100x slower.
-O_NEED_S2Q, O_NEED_M1, O_NEED_M2 = 7, 8, 9
-# Meta sigma from the trend (seed paper's Eq. 8 as printed: sigma = G(mu tau2 Delta r_long) =
-# G(mu (r_short - r_long))) instead of the accumulated m1 of the TCDS code (0, the default).
-O_SIGMA_TREND = 10
-# The selection rule (models.SEL_*: softmax, epsilon-greedy, D-UCB, SW-UCB, D-TS) and whether
-# the per-arm reward statistics are kept.
-O_SELECT, O_NEED_ARMS = 11, 12
-N_OPTS = 13
-
-# Scalars of the learned state (array `sc`), kept between calls of the online agent.
-(C_R_SHORT, C_R_LONG, C_R_HAT, C_M1, C_M2, C_BETA, C_SIGMA, C_V, C_DELTA, C_DELTA_Q, C_E,
- C_E_HAT, C_A, C_THETA, C_J, C_MU_TAB) = range(16)
-# epsilon-greedy's eps_0 d^t for the next decision; rewards entered in the arm statistics.
-C_EPS_SCALE, C_ARM_T = 16, 17
-N_SCALARS = 18
-
-SIGMA_FLOOR = 0.1
-SIGMOID_RATIO = 19.0  # sigma(0) = sigma_max / 20: sigma_0 = 1 for a range of 200
-SIGMA_MAX_FRACTION = 0.1  # 0.1 M, M the parameter range (Eq. 8 of the seed paper)
-LOGIT_CAP = 700.0
-PROB_FLOOR = 1e-100
-GRID_TINY = 1e-20  # relative weight below which a grid point is left out of a draw
-_LN_GRID_TINY = -math.log(GRID_TINY)
-
-# Trace fields of batched runs.
-TR_E, TR_EHAT, TR_R, TR_A, TR_THETA, TR_BETA, TR_SIGMA = range(7)
-N_TRACE = 7
-
-# Columns of a replay trace.
-RP_Q, RP_ACT = 0, 6
-RP_V, RP_DELTA = 12, 13
-RP_PA = 14
-RP_SIGMA, RP_R_SHORT, RP_R_MID, RP_META = 20, 21, 22, 23
-RP_KV, RP_KCOV = 24, 30
-RP_BETA, RP_R_HAT, RP_META2, RP_DELTA_Q = 36, 37, 38, 39
-RP_S2Q = 40
-RP_LL_A, RP_LL_P = 46, 47
-N_REPLAY = 48
-
-
-# ---------------------------------------------------------------------------------------
-# Layout of the per-run work vector `vec` for A actions and G grid points.
-@numba.njit(cache=True)
-def vec_layout(A: int, G: int):
-    """Offsets (Q, ACT, softmax weights, sigma^2_Q, v, P, L, Y, grid buffer, H table, arm
-    statistics, size).
-
-    The arm statistics are N_j, S_j (sum of rewards), Q_j (sum of squared rewards) per arm,
-    discounted or over SW-UCB's window; that window's (action, reward) ring buffer follows
-    ``size`` (2 tau numbers, allocated only for SW-UCB).
-    """
-    q = 0
-    act = q + A
-    w = act + A
-    s2q = w + A
-    kv = s2q + A
-    P = kv + A
-    L = P + A * A
-    Y = L + A * A
-    g = Y + 3 * A + 1  # Y: the 2A + 1 sigma-point outputs, then the A Kalman gains
-    h = g + G
-    arms = h + G
-    return q, act, w, s2q, kv, P, L, Y, g, h, arms, arms + 3 * A
 
 
 def new_state(n_features: int, n_actions: int, n_grid: int, sigma2q_init: float,
@@ -170,432 +174,6 @@ def _new_state(n_features, n_actions, n_grid, sigma2q_init, n_window):
     sc = np.zeros(N_SCALARS)
     sc[C_MU_TAB] = np.nan
     return W, vec, sc
-
-
-@numba.njit(cache=True, inline="always")
-def ucb_index(s_j: float, n_j: float, log_n: float, c: float) -> float:
-    """D-UCB / SW-UCB index S_j / N_j + c sqrt(log n / N_j) (Garivier & Moulines 2011, Eq. 1-2
-    and 3-4, with c = 2 B sqrt(xi)); an arm with N_j = 0 comes first."""
-    if n_j > 0.0:
-        return s_j / n_j + c * math.sqrt(log_n / n_j)
-    return np.inf
-
-
-@numba.njit(cache=True, inline="always")
-def arm_variance(n_j: float, s_j: float, q_j: float) -> float:
-    """Reward variance of an arm from its (discounted or windowed) N_j, S_j, Q_j; 0 if unseen."""
-    if n_j > 0.0:
-        m = s_j / n_j
-        return max(q_j / n_j - m * m, 0.0)
-    return 0.0
-
-
-# ---------------------------------------------------------------------------------------
-# Scalar pieces of the equations.
-@numba.njit(cache=True, inline="always", error_model="numpy")
-def sigmoid_width(sigma_max: float, x: float) -> float:
-    """sigma_max / (1 + 19 exp(x)) (x = -g P_aa, g m, ...); docs/model.md#the-seven-models."""
-    return sigma_max / (1.0 + SIGMOID_RATIO * vexp(x))
-
-
-@numba.njit(cache=True, inline="always")
-def saturation_point(sigma_max: float) -> float:
-    """x above which sigmoid_width(sigma_max, x) is below the floor (exp not needed there)."""
-    return math.log((sigma_max / SIGMA_FLOOR - 1.0) / SIGMOID_RATIO) + 1e-6
-
-
-@numba.njit(cache=True, inline="always")
-def softmax_value(rule: int, q: float, v: float, p_aa: float, s2q: float, bonus: float
-                  ) -> float:
-    """What the softmax is taken over, per model (docs/model.md#the-seven-models)."""
-    if rule == V_KALMAN_BONUS:
-        return v + bonus * p_aa
-    if rule == V_Q_SIGMA2:
-        return q + bonus * s2q
-    if rule == V_KALMAN_UNCERTAINTY:
-        return p_aa
-    return q
-
-
-@numba.njit(cache=True, inline="always")
-def beta_from_meta(m: float) -> float:
-    """beta = max(0, m + 2): rectified affine map of the meta-parameter (Eq. 8)."""
-    return max(0.0, m + 2.0)
-
-
-# ---------------------------------------------------------------------------------------
-# The step's phases, as pure functions of the step's numbers (docs/model.md#one-step):
-# act on the task (engagerl.task.engagement_step and reward), meta-learn, learn, decide.
-# The loop below calls them in that order; each is inlined, and takes and returns scalars
-# only (no arrays: see the module docstring).
-@numba.njit(cache=True, inline="always")
-def meta_learn(r, r_short, r_long, r_hat, m1, m2, tau1, tau2, mu, need_m1, need_m2):
-    """Meta-learn (Eq. 7): the short-term reward average r_short (time constant tau1), the
-    long-term averages r_long (of r_short) and r_hat (of r), both over tau2, and the
-    meta-parameters m1 += mu (r_short - r_long), m2 += mu (r_short - r_hat). Only what the
-    model reads is updated (``need_m1``, ``need_m2``)."""
-    if need_m1 or need_m2:
-        r_short += (r - r_short) / tau1
-    if need_m1:
-        r_long += (r_short - r_long) / tau2
-        m1 += mu * (r_short - r_long)
-    if need_m2:
-        r_hat += (r - r_hat) / tau2
-        m2 += mu * (r_short - r_hat)
-    return r_short, r_long, r_hat, m1, m2
-
-
-@numba.njit(cache=True, inline="always")
-def td_errors(r, gamma, qmax, q_sa, v_s, v_n):
-    """Learn: Q-learning's error r + gamma max_b Q(s', b) - Q(s, a) (Eq. 1) and the critic's
-    r + gamma V(s') - V(s) (Eq. 5)."""
-    return r + gamma * qmax - q_sa, r + gamma * v_n - v_s
-
-
-@numba.njit(cache=True, inline="always")
-def actor_step(alpha_a, delta, theta, act_a, cacla):
-    """Learn: the actor's step toward the executed parameter, alpha_a delta (theta - act(a))
-    (Eq. 6); with CACLA alpha_a (theta - act(a)) when delta > 0, else none."""
-    err = theta - act_a
-    if cacla:
-        return alpha_a * err if delta > 0.0 else 0.0
-    return alpha_a * delta * err
-
-
-@numba.njit(cache=True, inline="always")
-def s2q_update(s2q_a, alpha_q, dq):
-    """Learn: the executed action's running variance of Q's error, sigma^2_Q(a)."""
-    return (1.0 - alpha_q) * s2q_a + alpha_q * dq * dq
-
-
-@numba.njit(cache=True, inline="always")
-def softmax_beta(rule, m1, m2, beta_fixed):
-    """Decide: the softmax's inverse temperature, fixed or from a meta-parameter (Eq. 8)."""
-    if rule == B_META1:
-        return beta_from_meta(m1)
-    if rule == B_META2:
-        return beta_from_meta(m2)
-    return beta_fixed
-
-
-@numba.njit(cache=True, inline="always")
-def exploration_width(rule, sigma_fixed, gain, p_aa, s2q_a, arm_n, arm_s, arm_q, m1, m2,
-                      r_short, r_long, r_hat, mu, trend, sigma_max, x_sat):
-    """Decide: the chosen action's exploration width sigma (docs/model.md#the-seven-models),
-    floored at SIGMA_FLOOR; 0 for epsilon-greedy (no Gaussian). ``p_aa`` is its KTD-Q
-    variance, ``s2q_a`` its sigma^2_Q, ``arm_*`` its reward statistics N, S, Q; with
-    ``trend`` the meta rules read mu (r_short - r_long) instead of the accumulated m."""
-    if rule == S_EPSILON:
-        return 0.0  # a uniform draw when exploring, the actor's mean otherwise
-    if rule == S_FIXED:
-        sigma = sigma_fixed
-    elif rule == S_KALMAN:
-        sigma = sigmoid_width(sigma_max, -gain * p_aa)
-    elif rule == S_SIGMA2Q:
-        sigma = sigmoid_width(sigma_max, -gain * s2q_a)
-    elif rule == S_SIGMA2Q_META1:
-        sigma = sigmoid_width(sigma_max, -gain * s2q_a) + sigmoid_width(sigma_max, gain * m1)
-    elif rule == S_ARM_VAR:  # G(-g var_a), the chosen arm's reward variance
-        sigma = sigmoid_width(sigma_max, -gain * arm_variance(arm_n, arm_s, arm_q))
-    else:
-        if trend:  # G(mu tau2 Delta r_long): the trend, not the accumulated level
-            x = gain * mu * (r_short - (r_long if rule == S_META1 else r_hat))
-        else:
-            x = gain * (m1 if rule == S_META1 else m2)
-        sigma = SIGMA_FLOOR if x > x_sat else sigmoid_width(sigma_max, x)
-    return max(sigma, SIGMA_FLOOR)
-
-
-# ---------------------------------------------------------------------------------------
-# KTD-Q (Geist, Pietquin & Fricout 2009), deterministic case; docs/model.md#ktd-q.
-@numba.njit(cache=True, inline="always")
-def ktd_update(vec, kv, P, L, Y, n, a, r, gamma, kappa, var_obs):
-    """Sigma-point update of the action values vec[kv:] and their covariance vec[P:]."""
-    # Lower Cholesky factor of (n + kappa) P; on failure only the mean point is used.
-    scale = n + kappa
-    ok = True
-    for j in range(n):
-        s = scale * vec[P + j * n + j]
-        for k in range(j):
-            s -= vec[L + j * n + k] ** 2
-        if not s > 0.0:
-            ok = False
-            break
-        d = math.sqrt(s)
-        vec[L + j * n + j] = d
-        for i in range(j + 1, n):
-            t = scale * vec[P + i * n + j]
-            for k in range(j):
-                t -= vec[L + i * n + k] * vec[L + j * n + k]
-            vec[L + i * n + j] = t / d
-    w0 = kappa / (n + kappa)
-    wj = 1.0 / (2.0 * n + kappa)  # the original's weight (not 1 / (2 (n + kappa)))
-    npts = 2 * n + 1 if ok else 1
-    # y_j = X_j[a] - gamma max(X_j); X_0 = v, X_j = v + L[:, j], X_{j+n} = v - L[:, j].
-    xmax = -np.inf
-    for i in range(n):
-        if vec[kv + i] > xmax:
-            xmax = vec[kv + i]
-    vec[Y] = vec[kv + a] - gamma * xmax
-    for j in range(1, npts):
-        col = j - 1 if j <= n else j - 1 - n
-        sign = 1.0 if j <= n else -1.0
-        xmax = -np.inf
-        for i in range(n):
-            x = vec[kv + i] + sign * vec[L + i * n + col]
-            if x > xmax:
-                xmax = x
-        vec[Y + j] = (vec[kv + a] + sign * vec[L + a * n + col]) - gamma * xmax
-    yhat = w0 * vec[Y]
-    for j in range(1, npts):
-        yhat += wj * vec[Y + j]
-    pyy = var_obs + w0 * (vec[Y] - yhat) ** 2
-    for j in range(1, npts):
-        pyy += wj * (vec[Y + j] - yhat) ** 2
-    innov = r - yhat
-    if ok:  # P_vy: X_0 - v = 0, so only the 2n spread points contribute.
-        K = Y + 2 * n + 1
-        for i in range(n):
-            s = 0.0
-            for c in range(n):
-                li = vec[L + i * n + c]
-                s += wj * li * (vec[Y + c + 1] - yhat) - wj * li * (vec[Y + c + 1 + n] - yhat)
-            vec[K + i] = s / pyy
-        for i in range(n):
-            vec[kv + i] += vec[K + i] * innov
-        for i in range(n):
-            for c in range(n):
-                vec[P + i * n + c] -= vec[K + i] * vec[K + c] * pyy
-
-
-# ---------------------------------------------------------------------------------------
-# Draws.
-@numba.njit(cache=True, inline="always")
-def draw_grid(vec, off, center, sigma, u, pmin, step, n_grid):
-    """Index of the grid point drawn from weights exp(-(x_i - center)^2 / (2 sigma^2)).
-
-    The original's inverse-CDF draw: the first point whose cumulative (normalised) weight
-    reaches u. The weights are built outwards from the point nearest the centre with the
-    neighbour ratios of a Gaussian (two exponentials in all) and stop where they fall below
-    1e-20 of the peak (:func:`scan_grid`, which every path shares); when every weight
-    underflows to zero the draw is the last point, as in the original.
-    ``vec[off:off + n_grid]`` is scratch space.
-    """
-    j0 = int(math.floor((center - pmin) / step + 0.5))
-    if j0 < 0:
-        j0 = 0
-    elif j0 > n_grid - 1:
-        j0 = n_grid - 1
-    d0 = pmin + j0 * step - center
-    inv2s2 = 1.0 / (2.0 * sigma * sigma)
-    peak = -d0 * d0 * inv2s2
-    if peak < -700.0 and vexp(peak) == 0.0:
-        return n_grid - 1
-    # Both neighbours negligible (the common case once sigma is at its floor): no exp needed.
-    if (step * step - 2.0 * abs(d0) * step) * inv2s2 > _LN_GRID_TINY:
-        return j0
-    right = right_ratio(d0, step, inv2s2)
-    q2 = step_ratio(step, inv2s2)
-    left = left_ratio(right, q2, d0, step, inv2s2)
-    return scan_grid(vec, off, j0, right, left, q2, u, n_grid, GRID_TINY)
-
-
-# The Gaussian's neighbour ratios on the grid, relative to the nearest point j0 (offset d0 =
-# x_j0 - centre, inv2s2 = 1 / (2 sigma^2)); every float64 path's draw takes them from here.
-@numba.njit(cache=True, inline="always")
-def right_ratio(d0, step, inv2s2):
-    """w[j0+1] / w[j0]."""
-    return vexp(-(2.0 * d0 * step + step * step) * inv2s2)
-
-
-@numba.njit(cache=True, inline="always")
-def step_ratio(step, inv2s2):
-    """q2: by how much each further step outwards shrinks the neighbour ratio."""
-    return vexp(-2.0 * step * step * inv2s2)
-
-
-@numba.njit(cache=True, inline="always")
-def left_ratio(right, q2, d0, step, inv2s2):
-    """w[j0-1] / w[j0]: q2 / right, or its own exponential where right underflowed."""
-    return q2 / right if right > 0.0 else vexp((2.0 * d0 * step - step * step) * inv2s2)
-
-
-@numba.njit(cache=True, inline="always", error_model="numpy")
-def _side_sums(buf, at, side, n, ratio, q2, tiny):
-    """One side of the nearest point j0 (``side`` +1: right, -1: left): its weights outwards,
-    w_k = w_(k-1) ratio q2^(k-1) (w_0 = 1), until the first below ``tiny`` or n of them;
-    ``buf[at + side k]`` = the sum of the first k. Two points a step, each from the one two
-    before (w_(k+2) = w_k ratio^2 q2^(2k+1)), so that the multiplications form two chains,
-    and the pair's sum added to the sum before it (S_(k+2) = S_k + (w_(k+1) + w_(k+2)),
-    S_(k+1) = S_k + w_(k+1) beside it), so that the additions form a chain half as long;
-    the sums still never decrease. Returns (the count, their sum). In the type of its
-    arguments (float64 or float32)."""
-    q4 = (q2 * q2) * (q2 * q2)
-    wa = ratio  # w_1
-    wb = ratio * (ratio * q2)  # w_2
-    pa = (ratio * ratio) * (q2 * (q2 * q2))  # w_3 / w_1
-    pb = pa * (q2 * q2)  # w_4 / w_2
-    total = tiny - tiny
-    k = 0
-    while k < n:
-        if wa < tiny:
-            break
-        odd = total + wa
-        buf[at + side * (k + 1)] = odd
-        if k + 1 >= n or wb < tiny:
-            return k + 1, odd
-        total += wa + wb
-        k += 2
-        buf[at + side * k] = total
-        wa *= pa
-        wb *= pb
-        pa *= q4
-        pb *= q4
-    return k, total
-
-
-@numba.njit(cache=True, inline="always", error_model="numpy")
-def scan_grid(buf, off, j0, right, left, q2, u, n_grid, tiny):
-    """The grid draw after its exponentials, on every path and in both precisions: the first
-    grid point whose cumulative weight (in grid order, normalised) reaches u.
-
-    The weights (relative to w[j0] = 1) run outwards from j0 with the neighbour ratios
-    ``right`` and ``left``, each step times q2, until the first below ``tiny`` on each side
-    (:func:`_side_sums`). Each side's sums outwards are kept in ``buf[off + j0 +- k]`` (the
-    n_grid slots from ``off``), and the point is found by bisecting them: a few steps,
-    where a scan from the left end takes one a point (41 for sigma near its largest). All
-    numbers are in the type of the arguments (float64 or float32; ``tiny`` GRID_TINY in it).
-    NaN weights (from a NaN width, as a diverging meta-learner gives) draw the last point,
-    as a scan that never reaches u does.
-    """
-    one = tiny / tiny
-    at = off + j0  # (the bisections read the sums of 1 or more points, never buf[at])
-    nl, sl = _side_sums(buf, at, -1, j0, left, q2, tiny)
-    nr, sr = _side_sums(buf, at, 1, n_grid - 1 - j0, right, q2, tiny)
-    target = u * ((sl + one) + sr)
-    if target != target:  # NaN weights (a NaN width or centre): no point reaches it
-        return n_grid - 1
-    if target <= sl and nl > 0:
-        # left of j0: the point j0 - k whose weights from the left end to it first reach
-        # the target, i.e. the largest m = k - 1 with (left sum up to m) <= sl - target
-        x = sl - target
-        m = 0
-        n = nl
-        while n > 1:
-            half = n >> 1
-            m = m + half if buf[at - m - half] <= x else m
-            n -= half
-        return j0 - m - 1
-    if target <= sl + one:
-        return j0
-    # right of j0: the smallest k with (right sum up to k) >= target - (sl + 1), else the last
-    y = target - (sl + one)
-    m = 0
-    n = nr + 1
-    while n > 1:
-        half = n >> 1
-        m = m + half if buf[at + m + half] < y else m
-        n -= half
-    return j0 + min(m + 1, nr)
-
-
-@numba.njit(cache=True)
-def grid_logprob(center, sigma, x, pmin, step, n_grid):
-    """Log-probability of grid value x under the draw, computed directly, floored at 1e-100."""
-    inv2s2 = 1.0 / (2.0 * sigma * sigma)
-    total = 0.0
-    wx = 0.0
-    jx = int(math.floor((x - pmin) / step + 0.5))
-    for j in range(n_grid):
-        d = pmin + j * step - center
-        w = math.exp(-d * d * inv2s2)
-        total += w
-        if j == jx:
-            wx = w
-    if total == 0.0:
-        pr = 1.0 if jx == n_grid - 1 else 0.0
-    else:
-        pr = wx / total
-    return math.log(max(pr, PROB_FLOOR))
-
-
-# ---------------------------------------------------------------------------------------
-# The baselines' selection rules (docs/baselines.md).
-@numba.njit(cache=True, inline="always")
-def select_baseline(vec, o_q, o_w, o_arm, A, rule, eps_scale, eps_min, ucb_c, ts_scale, win,
-                    arm_t, key, draw, rec_a, t, a_prev):
-    """The action of a baseline: (a, the trace's beta, exploratory step?, stream key).
-
-    * epsilon-greedy ([6] of the seed paper): eps_t = max(eps_min, eps_0 d^t); with
-      probability eps_t a uniform action (and, in the caller, a uniform parameter), else the
-      first maximum of Q. The trace's beta holds eps_t.
-    * D-UCB / SW-UCB (Garivier & Moulines 2011): the first maximum of
-      S_j / N_j + c sqrt(log n / N_j), n = sum_j N_j (discounted) or min(t, tau) (window).
-    * D-TS (after Raj & Kalyani 2017, with Gaussian posteriors): the maximum of one draw per
-      arm from N(S_j / (N_j + 1), s^2 / (N_j + 1)) (discounted statistics, a prior of one
-      pseudo-observation at 0); the normals come from :func:`engagerl.rng.zig_normal`.
-    ``vec[o_w:]`` gets the action's probabilities where they are known (epsilon-greedy), else
-    a one-hot vector on the chosen action.
-    """
-    beta = 0.0
-    explore = False
-    a = a_prev
-    if rule == SEL_EPSILON:
-        eps = max(eps_min, eps_scale)
-        beta = eps
-        g = 0
-        for j in range(1, A):
-            if vec[o_q + j] > vec[o_q + g]:
-                g = j
-        if draw:
-            key += GOLDEN
-            explore = to_unit(mix64(key)) < eps
-            if explore:
-                key += GOLDEN
-                a = min(int(to_unit(mix64(key)) * A), A - 1)
-            else:
-                a = g
-        elif t + 2 < rec_a.shape[0]:
-            a = rec_a[t + 2]
-        for j in range(A):
-            vec[o_w + j] = eps / A + (1.0 - eps if j == g else 0.0)
-        return a, beta, explore, key
-    if rule == SEL_DTS:
-        g = 0
-        if draw:
-            best = -np.inf
-            for j in range(A):
-                z, key = zig_normal(key)
-                n1 = vec[o_arm + j] + 1.0
-                x = vec[o_arm + A + j] / n1 + ts_scale * z / math.sqrt(n1)
-                if x > best:
-                    best = x
-                    g = j
-            a = g
-        elif t + 2 < rec_a.shape[0]:
-            a = rec_a[t + 2]
-    else:  # D-UCB, SW-UCB
-        if rule == SEL_SWUCB:
-            n = float(min(arm_t, win))
-        else:
-            n = 0.0
-            for j in range(A):
-                n += vec[o_arm + j]
-        log_n = math.log(n) if n > 1.0 else 0.0
-        best = -np.inf
-        g = 0
-        for j in range(A):
-            x = ucb_index(vec[o_arm + A + j], vec[o_arm + j], log_n, ucb_c)
-            if x > best:
-                best = x
-                g = j
-        if draw:
-            a = g
-        elif t + 2 < rec_a.shape[0]:
-            a = rec_a[t + 2]
-    for j in range(A):
-        vec[o_w + j] = 1.0 if j == a else 0.0
-    return a, beta, explore, key
 
 
 # ---------------------------------------------------------------------------------------
@@ -695,7 +273,7 @@ def _loop(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star, W, vec, sc, 
     # values in the loop of the seven original models.)
     win = int(p[P_WINDOW]) if select_rule == SEL_SWUCB else 0
     if vec.shape[0] < o_buf + 2 * win:
-        raise ValueError("the state has no room for the SW-UCB window (kernel.window_slots)")
+        raise ValueError("the state has no room for the SW-UCB window (scalar.window_slots)")
     eta1 = tv[T_ETA1]
     eta2 = tv[T_ETA2]
     width = tv[T_WIDTH]
@@ -997,8 +575,8 @@ def agent_run(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star,
 @numba.njit(cache=True)
 def run_agent(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star, W, vec, sc, hrng,
               tvl, key, n_steps, mode, rec_a, rec_theta, rec_r, trace, tr_i, rp):
-    """The agent's loop driven by a :class:`Mode` record: kernel.BATCHED, kernel.REPLAY or
-    kernel.online_mode(init); the arguments otherwise as :func:`agent_run`'s."""
+    """The agent's loop driven by a :class:`Mode` record: scalar.BATCHED, scalar.REPLAY or
+    scalar.online_mode(init); the arguments otherwise as :func:`agent_run`'s."""
     return _loop(p, opts, tv, s_idx, s_val, n_idx, n_val, a_star, mu_star, W, vec, sc,
                  hrng, tvl, key, n_steps, mode.init, mode.draw, mode.task_reward, rec_a,
                  rec_theta, rec_r, trace, tr_i, rp, mode.same_state)

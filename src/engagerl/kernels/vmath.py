@@ -1,8 +1,8 @@
 """The exponential every float64 path of the kernel computes: :func:`vexp`.
 
-The scalar step loop (:mod:`engagerl.kernel`), the online agent, the replay and the
-lockstep blocks (:mod:`engagerl.lockstep`, :mod:`engagerl.lockstep_ktd`,
-:mod:`engagerl.lockstep_bandits`) all take their exponentials from here, so a run gives
+The scalar step loop (:mod:`engagerl.kernels.scalar`), the online agent, the replay and the
+lockstep blocks (:mod:`engagerl.kernels.lockstep`, :mod:`engagerl.kernels.lockstep.ktd`,
+:mod:`engagerl.kernels.lockstep.bandits`) all take their exponentials from here, so a run gives
 the same bits on every path: a path can be chosen for speed (one run alone, a block of
 16) without changing a result. :func:`vexp` is plain arithmetic (no call into libm), which
 the compiler inlines into a scalar loop and vectorises in a loop over lanes; it is within
