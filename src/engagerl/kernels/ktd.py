@@ -1,5 +1,6 @@
-"""KTD-Q, the Kalman temporal-difference learner of the Kalman models (Geist & Pietquin
-2010; docs/model.md#kalman-models), one update of one run's values and covariance.
+"""KTD-Q, the Kalman temporal-difference learner of the Kalman models (Geist, Pietquin &
+Fricout 2009, deterministic case; docs/model.md#ktd-q): one update of one run's action
+values and their covariance.
 """
 
 from __future__ import annotations
