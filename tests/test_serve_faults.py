@@ -31,11 +31,13 @@ STARTUP_S = 240  # a first start compiles the kernel (about 30 s on a quiet mach
 class Server:
     """A real `engagerl serve` process on a free port."""
 
-    def __init__(self, state_dir: Path, *args: str) -> None:
+    def __init__(self, state_dir: Path, *args: str, host: str | None = None,
+                 preexec_fn=None) -> None:
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "engagerl.cli", "serve", "--state-dir", str(state_dir),
-             "--port", "0", *args],
-            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+             "--port", "0", *(("--host", host) if host else ()), *args],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            preexec_fn=preexec_fn)
         assert self.proc.stdout is not None
         line = ""
         deadline = time.monotonic() + STARTUP_S
@@ -47,11 +49,16 @@ class Server:
             self.kill()
             raise AssertionError(f"server did not start: {line!r}")
         self.url = line.split("listening on ")[1].split()[0].rstrip("/")
+        self.port = int(self.url.rsplit(":", 1)[1])
 
-    def call(self, method: str, path: str, body: dict | None = None, timeout: float = 10.0):
+    def call(self, method: str, path: str, body: dict | None = None, timeout: float = 10.0,
+             token: str | None = None):
         data = None if body is None else json.dumps(body).encode()
+        headers = {"Content-Type": "application/json"}
+        if token is not None:
+            headers["Authorization"] = f"Bearer {token}"
         req = urllib.request.Request(self.url + path, data=data, method=method,
-                                     headers={"Content-Type": "application/json"})
+                                     headers=headers)
         try:
             with urllib.request.urlopen(req, timeout=timeout) as r:
                 return r.status, json.loads(r.read())

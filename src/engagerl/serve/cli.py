@@ -1,7 +1,8 @@
 """The ``engagerl serve`` subcommand (registered by engagerl.cli).
 
-This module imports only the standard library at the top, so ``engagerl --help`` works
-without the ``serve`` extra; the command itself then says in one line what to install.
+This module imports only the standard library at the top (and :mod:`engagerl.serve.guard`'s
+defaults, which need nothing else), so ``engagerl --help`` works without the ``serve``
+extra; the command itself then says in one line what to install.
 """
 
 from __future__ import annotations
@@ -16,11 +17,14 @@ import sys
 from pathlib import Path
 
 from engagerl.errors import UsageError
+from engagerl.serve.guard import BODY_TIMEOUT, HEADER_TIMEOUT, MAX_CONNECTIONS, Limits
 
 DEFAULT_HOST = "127.0.0.1"
 SWITCH_INTERVAL = 0.0005
 """seconds a thread may hold the GIL while another waits (sys.setswitchinterval; default 0.005)"""
 DEFAULT_PORT = 8750
+KEEP_ALIVE = 5
+"""seconds an idle keep-alive connection stays open (uvicorn's default; ``--keep-alive``)"""
 LOOPBACK_NAMES = ("localhost",)
 
 
@@ -49,12 +53,42 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
                    help="largest request body accepted (default 65536)")
     p.add_argument("--max-sessions", type=int, default=1000, metavar="N",
                    help="most sessions held at once (default 1000)")
+    p.add_argument("--max-connections", type=int, default=None, metavar="N",
+                   help="most connections open at once, HTTP and WebSocket (default "
+                        f"{MAX_CONNECTIONS}); "
+                        "one more closes the connection that has waited longest for a "
+                        "request's headers, or is answered 503 if none is waiting")
+    p.add_argument("--header-timeout", type=float, default=None, metavar="SECONDS",
+                   help="a request's headers must arrive within this time of the "
+                        "connection's opening or of the previous answer on it (default "
+                        f"{HEADER_TIMEOUT:g}), "
+                        "else 408 and the connection is closed")
+    p.add_argument("--body-timeout", type=float, default=None, metavar="SECONDS",
+                   help="a request's body must arrive within this time of its headers "
+                        f"(default {BODY_TIMEOUT:g}), else 408 and the connection is closed")
+    p.add_argument("--keep-alive", type=int, default=None, metavar="SECONDS",
+                   help="an idle keep-alive connection is closed after this time (default "
+                        f"{KEEP_ALIVE:g})")
     p.add_argument("--snapshot-every", type=int, default=1000, metavar="STEPS",
                    help="write each session's agent snapshot every STEPS learned steps, to "
                         "shorten a restart (default 1000; 0: only on checkpoint and shutdown; "
                         "1: before every reply); the log alone already makes every step "
                         "durable")
     p.set_defaults(handler=cmd_serve)
+
+
+def serve_limits(args: argparse.Namespace) -> Limits:
+    """The connection limits of the command line (one line for a value out of range)."""
+    if args.max_connections is not None and not 1 <= args.max_connections <= 10**6:
+        raise UsageError("--max-connections must lie in 1..1000000")
+    for name in ("header_timeout", "body_timeout", "keep_alive"):  # keep_alive: whole
+        v = getattr(args, name)
+        if v is not None and not 0 < v <= 3600:  # NaN fails too
+            raise UsageError(f"--{name.replace('_', '-')} must lie in (0, 3600] seconds")
+    return Limits(
+        header_timeout=HEADER_TIMEOUT if args.header_timeout is None else args.header_timeout,
+        body_timeout=BODY_TIMEOUT if args.body_timeout is None else args.body_timeout,
+        max_connections=args.max_connections or MAX_CONNECTIONS)
 
 
 def is_loopback(host: str) -> bool:
@@ -96,6 +130,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
                          "install it with: pip install 'engagerl[serve]'") from None
     from engagerl.io import check_output_dir
     from engagerl.serve.app import MAX_BODY, create_app
+    from engagerl.serve.guard import protocol_class
     from engagerl.serve.sessions import SessionStore, warm_up
 
     if not 0 <= args.port <= 65535:
@@ -106,6 +141,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
             raise UsageError(f"--{name.replace('_', '-')} must be >= 1")
     if args.snapshot_every < 0:
         raise UsageError("--snapshot-every must be >= 0")
+    limits = serve_limits(args)
     token = read_token(args.token_file) if args.token_file else None
     loopback = is_loopback(args.host)
     if not loopback and token is None:
@@ -134,7 +170,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
         print(f"engagerl serve: {len(store)} session(s) from {args.state_dir}; listening on "
               f"http://{shown}:{port}/ (pid {os.getpid()})", flush=True)
         config = uvicorn.Config(app, log_level="warning", access_log=False,
-                                timeout_graceful_shutdown=5, lifespan="on")
+                                timeout_graceful_shutdown=5, lifespan="on",
+                                http=protocol_class(limits),
+                                timeout_keep_alive=args.keep_alive or KEEP_ALIVE)
         server = uvicorn.Server(config)
         # A learn's worker thread, back from fdatasync, waits for the GIL while the event
         # loop parses other requests: at most this long instead of Python's default 5 ms
