@@ -29,6 +29,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import hmac
+import ipaddress
 import json
 import math
 from collections.abc import AsyncIterator, Awaitable, Callable, MutableMapping
@@ -41,7 +42,6 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from starlette.applications import Starlette
 from starlette.concurrency import run_in_threadpool
 from starlette.middleware import Middleware
-from starlette.middleware.trustedhost import TrustedHostMiddleware
 from starlette.requests import Request
 from starlette.responses import FileResponse, JSONResponse, Response
 from starlette.routing import Mount, Route, WebSocketRoute
@@ -262,6 +262,62 @@ class TokenAuth:
         await self.app(scope, receive, send)
 
 
+def request_host(value: str) -> str:
+    """The host of a ``Host`` header (or of an ``Origin`` without its scheme), lower case and
+    without its port: ``[::1]:8750`` -> ``::1``, ``127.0.0.2:8750`` -> ``127.0.0.2``."""
+    value = value.strip().lower()
+    if value.startswith("["):  # an IPv6 literal, RFC 3986: [addr] or [addr]:port
+        end = value.find("]")
+        return value[1:end] if end > 0 else ""
+    host, _, _ = value.partition(":")
+    return host
+
+
+def host_accepted(host: str, allowed: frozenset[str], any_loopback: bool) -> bool:
+    """``host`` (from :func:`request_host`) is one of ``allowed``, or (``any_loopback``) an
+    IP address of this machine's loopback (127.0.0.0/8, ::1)."""
+    if host in allowed:
+        return True
+    try:
+        return any_loopback and ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+class HostCheck:
+    """DNS-rebinding guard: only requests whose ``Host`` names this machine are served.
+
+    ``allowed``: the host names accepted (port ignored); ``any_loopback``: also every IP
+    literal of the loopback (127.0.0.0/8, ``[::1]``), so that a server bound to ``::1`` or
+    ``127.0.0.2`` answers the requests that name it. A web page elsewhere cannot send such
+    a Host through a DNS name: the browser sends the name. Others: 400 (HTTP) or the
+    WebSocket refused."""
+
+    def __init__(self, app: ASGIApp, allowed: frozenset[str], any_loopback: bool = False
+                 ) -> None:
+        self.app = app
+        self.allowed = allowed
+        self.any_loopback = any_loopback
+
+    async def __call__(self, scope: MutableMapping[str, Any], receive: Any, send: Any) -> None:
+        if scope["type"] not in ("http", "websocket"):
+            await self.app(scope, receive, send)
+            return
+        given = ""
+        for k, v in scope["headers"]:
+            if k == b"host":
+                given = v.decode("latin-1")
+        if host_accepted(request_host(given), self.allowed, self.any_loopback):
+            await self.app(scope, receive, send)
+        elif scope["type"] == "websocket":
+            await send({"type": "websocket.close", "code": 1008})
+        else:
+            await JSONResponse({"error": f"Host {given[:100]!r} does not name this machine: "
+                                         "address the server as localhost or by a loopback "
+                                         "address (127.0.0.1, [::1]); it has no --token-file"},
+                               status_code=400)(scope, receive, send)
+
+
 def error_status(exc: BaseException) -> tuple[int, str] | None:
     """The HTTP status and one-line message of an error a request may meet (None: a bug)."""
     if isinstance(exc, BadRequest):
@@ -389,12 +445,15 @@ class LearnRoute:
 
 
 def create_app(store: SessionStore, *, token: str | None = None, max_body: int = MAX_BODY,
-               allowed_hosts: list[str] | None = None) -> Starlette:
+               allowed_hosts: list[str] | None = None,
+               any_loopback_host: bool = False) -> Starlette:
     """The ASGI application over an opened :class:`SessionStore`.
 
     ``token``: required bearer token (None: no check, for loopback). ``allowed_hosts``: the
-    Host header values accepted (DNS-rebinding guard; None: any)."""
+    Host header values accepted, port aside (DNS-rebinding guard; None: any);
+    ``any_loopback_host``: also any loopback IP literal (:class:`HostCheck`)."""
     hub = Hub()
+    hosts = None if allowed_hosts is None else frozenset(h.lower() for h in allowed_hosts)
     learners = ThreadPoolExecutor(LEARN_WORKERS, thread_name_prefix="engagerl-learn")
 
     def on_trial(s: Session, t: Trial) -> None:
@@ -492,9 +551,9 @@ def create_app(store: SessionStore, *, token: str | None = None, max_body: int =
 
     async def feed(ws: WebSocket) -> None:
         origin = ws.headers.get("origin")
-        if origin is not None and allowed_hosts is not None:
-            host = origin.split("://", 1)[-1].rsplit(":", 1)[0].strip("[]")
-            if host not in allowed_hosts:
+        if origin is not None and hosts is not None:
+            if not host_accepted(request_host(origin.split("://", 1)[-1]), hosts,
+                                 any_loopback_host):
                 await ws.close(code=1008)
                 return
         await ws.accept()
@@ -578,8 +637,9 @@ def create_app(store: SessionStore, *, token: str | None = None, max_body: int =
     ]
     middleware = [Middleware(TokenAuth, token=token),
                   Middleware(LearnRoute, store=store, learners=learners, max_body=max_body)]
-    if allowed_hosts is not None:
-        middleware.insert(0, Middleware(TrustedHostMiddleware, allowed_hosts=allowed_hosts))
+    if hosts is not None:
+        middleware.insert(0, Middleware(HostCheck, allowed=hosts,
+                                        any_loopback=any_loopback_host))
     handlers: dict[Any, Callable[..., Any]] = {
         BadRequest: on_error, SessionNotFound: on_error, StepConflict: on_error,
         UsageError: on_error, StorageFull: on_error}

@@ -158,12 +158,13 @@ def cmd_serve(args: argparse.Namespace) -> int:
     warm_up()
     store = SessionStore(args.state_dir, snapshot_every=args.snapshot_every,
                          max_sessions=args.max_sessions)
-    # Without a token, only requests that name this machine are served: a web page elsewhere
-    # cannot reach the server through a DNS name that resolves to 127.0.0.1.
-    hosts = ["127.0.0.1", "localhost", "::1"] if loopback and token is None else None
+    # Without a token, only requests that name this machine are served (localhost, or any
+    # loopback address: ::1, 127.0.0.2, ...): a web page elsewhere cannot reach the server
+    # through a DNS name that resolves to 127.0.0.1.
+    hosts = ["localhost"] if loopback and token is None else None
     with store:
         app = create_app(store, token=token, max_body=args.max_body or MAX_BODY,
-                         allowed_hosts=hosts)
+                         allowed_hosts=hosts, any_loopback_host=hosts is not None)
         sock.listen(128)
         port = sock.getsockname()[1]
         shown = f"[{args.host}]" if ":" in args.host else args.host
