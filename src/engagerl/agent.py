@@ -224,6 +224,28 @@ class OnlineAgent:
         """Steps learned so far (calls of :meth:`learn` since the start or :meth:`reset`)."""
         return self.steps
 
+    def nonfinite(self) -> str | None:
+        """The first of the agent's reported numbers that is NaN or infinite (``"sigma =
+        nan"``), or None when all are finite: the pending decision's parameter, beta, sigma,
+        the meta-parameters its model computes, the Q-values, actor outputs, probabilities
+        and learner weights. (Scratch cells of the work vector, which may hold non-finite
+        values by design, are not read.) A rule outside the range where it stays finite
+        gives these, e.g. a reward average with a time constant under 0.5."""
+        scalars = [("param", self.decision.param if self.decision is not None else 0.0),
+                   ("beta", self.beta), ("sigma", self.sigma)]
+        if self.model.needs_m1:
+            scalars.append(("meta", self.meta))
+        if self.model.needs_m2:
+            scalars.append(("meta2", self.meta2))
+        for name, x in scalars:
+            if not math.isfinite(x):
+                return f"{name} = {x}"
+        for name, arr in (("q_values", self.q_values), ("actor_outputs", self.actor_outputs),
+                          ("probabilities", self.probabilities), ("weights", self._W)):
+            if not np.isfinite(arr).all():
+                return f"{name} hold {arr[~np.isfinite(arr)].flat[0]}"
+        return None
+
     # -- durable state ------------------------------------------------------------------
     def _arrays(self) -> dict[str, np.ndarray]:
         """The kernel's learned arrays, by name (weights, work vector, scalars)."""

@@ -52,6 +52,7 @@ from engagerl.errors import UsageError
 from engagerl.serve.sessions import (
     Session,
     SessionNotFound,
+    SessionStopped,
     SessionStore,
     StepConflict,
     StorageFull,
@@ -324,7 +325,7 @@ def error_status(exc: BaseException) -> tuple[int, str] | None:
         return exc.status, exc.message
     if isinstance(exc, SessionNotFound):
         return 404, str(exc.args[0])
-    if isinstance(exc, StepConflict):
+    if isinstance(exc, (StepConflict, SessionStopped)):
         return 409, str(exc)
     if isinstance(exc, UsageError):
         return 422, str(exc)
@@ -642,6 +643,7 @@ def create_app(store: SessionStore, *, token: str | None = None, max_body: int =
                                         any_loopback=any_loopback_host))
     handlers: dict[Any, Callable[..., Any]] = {
         BadRequest: on_error, SessionNotFound: on_error, StepConflict: on_error,
+        SessionStopped: on_error,
         UsageError: on_error, StorageFull: on_error}
     app = Starlette(routes=routes, middleware=middleware, exception_handlers=handlers,
                     lifespan=lifespan)

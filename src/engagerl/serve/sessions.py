@@ -54,6 +54,15 @@ ID_RE = re.compile(r"^[A-Za-z0-9_-]{22}$")
 """A session id: 16 random bytes from :mod:`secrets`, URL-safe base64 (22 characters)."""
 HISTORY = 2000
 """trials kept in memory per session for the dashboard (older ones are read from the log)"""
+STABLE_FROM = {"tau1": 0.5, "tau2": 0.5}
+"""Lowest values where a rule stays finite, stricter than models.PARAM_DOCS (whose ranges the
+original's random searches draw from): the averages move by (x - r) / tau, so below 0.5 each
+step multiplies their error by |1 - 1/tau| > 1. Against rewards in [-1, 1] chosen to grow
+them, tau1 = 0.4 gives NaN sigma after 1746 steps, 0.49 after 17 628; 0.5 stays finite over
+20 000 (tests/test_serve_finite.py)."""
+STOPPED_FILE = "stopped.json"
+"""a stopped session's mark: ``{"format", "step", "reason"}``"""
+STOPPED_FORMAT = "engagerl-serve-stopped"
 
 
 class SessionNotFound(LookupError):
@@ -66,6 +75,16 @@ class StorageFull(OSError):
 
 class StepConflict(ValueError):
     """The client's ``step`` is not the session's: a retry of an applied step (HTTP 409)."""
+
+
+class Diverged(UsageError):
+    """This learn would make the agent's numbers non-finite: refused, nothing logged, and the
+    session is stopped (HTTP 422)."""
+
+
+class SessionStopped(RuntimeError):
+    """The session was stopped (its numbers would have become non-finite): it learns no more
+    (HTTP 409); every other route still answers."""
 
 
 @dataclass(frozen=True)
@@ -193,7 +212,13 @@ def resolve_config(*, model: str | None, preset: str | None, params: Mapping[str
                         param_min=task.param_min, param_max=task.param_max,
                         grid_step=task.grid_step, cacla=cacla, sigma_trend=trend,
                         headpose=hp, label=label)
-    cfg.new_agent()  # checks the parameters and the options, with the agent's own messages
+    agent = cfg.new_agent()  # checks the parameters and the options, with the agent's own
+    for name, floor in STABLE_FROM.items():  # messages; then the stricter floors
+        value = agent.params[name]
+        if name in agent.model.uses and value < floor:
+            raise UsageError(f"{name}={value:g}: a served session needs {name} >= {floor:g} "
+                             "(below it the reward average's update overshoots more each step "
+                             "and the agent's numbers become NaN)")
     return cfg
 
 
@@ -269,6 +294,8 @@ class Session:
     history: deque[Trial] = field(default_factory=lambda: deque(maxlen=HISTORY))
     lock: threading.Lock = field(default_factory=threading.Lock)
     on_trial: Callable[[Session, Trial], None] | None = None
+    stopped: dict[str, Any] | None = None
+    """``{"step", "reason"}`` once the session is stopped (``stopped.json``), else None"""
 
     # -- the files ---------------------------------------------------------------------
     @property
@@ -278,6 +305,10 @@ class Session:
     @property
     def snapshot_path(self) -> Path:
         return self.directory / "agent.json"
+
+    @property
+    def stopped_path(self) -> Path:
+        return self.directory / STOPPED_FILE
 
     @property
     def decision(self) -> Decision:
@@ -301,6 +332,10 @@ class Session:
         durably, take the next decision. Raises :class:`StepConflict` (nothing done) when
         ``expect_step`` is given and is not :attr:`step`; :class:`StorageFull` (nothing
         done) when the log cannot be written."""
+        if self.stopped is not None:
+            raise SessionStopped(f"this session was stopped at step {self.stopped['step']}: "
+                                 f"{self.stopped['reason']}; it learns no more (GET, trials "
+                                 "and DELETE still answer); create another session")
         if expect_step is not None and expect_step != self.step:
             raise StepConflict(f"this session has learned {self.step} steps, the request "
                                f"says {expect_step}: it was already applied, or a step is "
@@ -322,6 +357,15 @@ class Session:
         if reward is None:
             raise UsageError("give 'reward', or 'yaws' and 'target_yaw'")
         self.agent.learn(reward)
+        bad = self.agent.nonfinite()
+        if bad is not None:  # refused before anything is logged; the session stops here
+            step = self.step
+            self._restore_agent()
+            why = (f"the reward {reward!r} of step {step} makes the agent's {bad}, so its "
+                   f"parameters ({_param_text(self)}) lie where its rules diverge")
+            self._stop(step, why)
+            raise Diverged(f"{why}: the step was not learned and the session is stopped; "
+                           "create a new session with other parameters")
         record = agent_record(self.agent, executed, reward, e_hat=e_hat, interval=interval,
                               target_yaw=target_yaw, yaws=yaws)
         try:
@@ -342,6 +386,12 @@ class Session:
         if self.on_trial is not None:
             self.on_trial(self, trial)
         return trial
+
+    def _stop(self, step: int, reason: str) -> None:
+        """Mark the session stopped, durably (``stopped.json``), best effort on a full disk."""
+        self.stopped = {"step": step, "reason": reason}
+        with contextlib.suppress(OSError):
+            _write_json_durable(self.stopped_path, {"format": STOPPED_FORMAT, **self.stopped})
 
     def _restore_agent(self) -> None:
         """Back to the last logged step: the snapshot, then the logged rewards after it."""
@@ -370,17 +420,19 @@ class Session:
                 "params": {k: v for k, v in self.agent.params.items()
                            if k in self.agent.model.uses},
                 "seed": self.config.seed, "created": self.created, "step": self.step,
-                "decision": {"action": d.action, "param": d.param},
-                "beta": self.agent.beta, "sigma": self.agent.sigma,
-                "e_hat": _none_if_nan(self.e_hat), "snapshot_step": self.snapshot_step}
+                "decision": {"action": d.action, "param": _none_if_nan(d.param)},
+                "beta": _none_if_nan(self.agent.beta), "sigma": _none_if_nan(self.agent.sigma),
+                "e_hat": _none_if_nan(self.e_hat), "snapshot_step": self.snapshot_step,
+                "stopped": self.stopped}
 
     def details(self) -> dict[str, Any]:
+        # a non-finite number (a session stopped by an older engagerl) is null: strict JSON
         out = self.summary()
         out["config"] = self.config.to_json()
-        out["q_values"] = self.agent.q_values.tolist()
-        out["probabilities"] = self.agent.probabilities.tolist()
-        out["actor_outputs"] = self.agent.actor_outputs.tolist()
-        out["meta"] = self.agent.meta
+        out["q_values"] = [_none_if_nan(x) for x in self.agent.q_values.tolist()]
+        out["probabilities"] = [_none_if_nan(x) for x in self.agent.probabilities.tolist()]
+        out["actor_outputs"] = [_none_if_nan(x) for x in self.agent.actor_outputs.tolist()]
+        out["meta"] = _none_if_nan(self.agent.meta)
         return out
 
     def trials(self, since: int = -1, limit: int = 5000) -> list[dict[str, Any]]:
@@ -396,6 +448,11 @@ class Session:
 
 def _none_if_nan(x: float) -> float | None:
     return x if math.isfinite(x) else None
+
+
+def _param_text(s: Session) -> str:
+    uses = s.agent.model.uses
+    return ", ".join(f"{k}={v:g}" for k, v in s.agent.params.items() if k in uses)
 
 
 def _storage_error(exc: OSError, what: str) -> StorageFull:
@@ -483,9 +540,31 @@ def _load_session(directory: Path, snapshot_every: int) -> Session:
                 if row.get("e_hat"):
                     est.e_hat = float(row["e_hat"])
                     break
-    return Session(id=sid, directory=directory, config=cfg, created=float(meta["created"]),
-                   agent=agent, estimator=est, log=log, snapshot_every=snapshot_every,
-                   snapshot_step=snapshot_step, history=history)
+    s = Session(id=sid, directory=directory, config=cfg, created=float(meta["created"]),
+                agent=agent, estimator=est, log=log, snapshot_every=snapshot_every,
+                snapshot_step=snapshot_step, history=history)
+    s.stopped = _read_stopped(s)
+    bad = agent.nonfinite()
+    if bad is not None and s.stopped is None:  # logged by an engagerl without the check
+        s._stop(agent.step, f"the logged steps make the agent's {bad} (parameters "
+                            f"{_param_text(s)})")
+    return s
+
+
+def _read_stopped(s: Session) -> dict[str, Any] | None:
+    p = s.stopped_path
+    if not p.exists():
+        return None
+    try:
+        d = json.loads(p.read_text(encoding="utf-8"))
+        ok = (isinstance(d, dict) and d.get("format") == STOPPED_FORMAT
+              and isinstance(d.get("step"), int) and isinstance(d.get("reason"), str))
+    except (OSError, ValueError):
+        ok = False
+    if not ok:
+        raise UsageError(f"{p}: not a stopped-session mark ({STOPPED_FORMAT!r} with 'step' "
+                         "and 'reason'); remove the file to let the session learn again")
+    return {"step": d["step"], "reason": d["reason"]}
 
 
 class SessionStore:
