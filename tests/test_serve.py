@@ -435,7 +435,7 @@ def test_edited_log_is_refused(state_dir):
     cells[4] = repr(float(cells[4]) + 0.5)  # the reward of step 4
     lines[5] = ",".join(cells)
     log.write_text("".join(lines))
-    with pytest.raises(UsageError, match=f"session {sid}: replaying step"):
+    with pytest.raises(UsageError, match=f"{re.escape(str(log))} line 6: replaying step 4 "):
         SessionStore(state_dir).open()
 
 

@@ -363,12 +363,22 @@ def read_session_log(path: str | os.PathLike[str]) -> list[dict[str, str]]:
     except OSError as exc:
         raise UsageError(f"cannot read session log {str(p)!r}: {exc.strerror}") from None
     text = data[: data.rfind(b"\n") + 1].decode("utf-8", "replace")
-    reader = csv.DictReader(io.StringIO(text))
-    header = reader.fieldnames or []
-    missing = [c for c in ("step", "prev_action") if c not in header]
-    if missing:
-        raise UsageError(f"{str(p)!r} is not a session log: no column(s) {', '.join(missing)}")
-    return list(reader)
+    reader = csv.DictReader(io.StringIO(text, newline=""))
+    try:
+        header = reader.fieldnames or []
+        missing = [c for c in ("step", "prev_action") if c not in header]
+        if missing:
+            raise UsageError(f"{str(p)!r} is not a session log: no column(s) "
+                             f"{', '.join(missing)}")
+        rows = []
+        for row in reader:
+            if None in row:  # more cells than the header has columns
+                raise UsageError(f"{p} line {reader.line_num}: {len(header) + len(row[None])} "
+                                 f"cells, but the header has {len(header)} columns")
+            rows.append(row)
+    except csv.Error as exc:
+        raise UsageError(f"{p} line {reader.line_num}: not CSV ({exc})") from None
+    return rows
 
 
 def iter_list(cell: str) -> Iterator[float]:

@@ -260,12 +260,17 @@ class Trial:
     def of(cls, row: Mapping[str, Any]) -> Trial:
         """From a log record (numbers) or a row read back (text; empty = not estimated)."""
         kw: dict[str, Any] = {}
-        for name in _TRIAL_FIELDS:
-            v = row.get(name)
-            if name in _TRIAL_INTS:
-                kw[name] = int(v)  # type: ignore[arg-type]
-            else:
-                kw[name] = math.nan if v is None or v == "" else float(v)
+        name = ""
+        try:
+            for name in _TRIAL_FIELDS:
+                v = row.get(name)
+                if name in _TRIAL_INTS:
+                    kw[name] = int(v)  # type: ignore[arg-type]
+                else:
+                    kw[name] = math.nan if v is None or v == "" else float(v)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name} {row.get(name)!r} is not a "
+                             f"{'whole number' if name in _TRIAL_INTS else 'number'}") from None
         return cls(**kw)
 
     def to_json(self) -> dict[str, Any]:
@@ -485,19 +490,26 @@ def _replay(directory: Path, cfg: SessionConfig, sid: str
     snapshot_step = agent.step
     log_path = directory / "log.csv"
     rows = read_session_log(log_path) if log_path.exists() else []
-    last = int(rows[-1]["step"]) if rows else 0
+    trials = []
+    for i, row in enumerate(rows):
+        try:
+            trials.append(Trial.of(row))
+        except ValueError as exc:
+            raise UsageError(f"{log_path} line {i + 2}: {exc}: the line is damaged; "
+                             "see docs/robot.md, 'What is durable, and restarts'") from None
+    last = trials[-1].step if trials else 0
     if last < snapshot_step:
-        raise UsageError(f"session {sid}: its snapshot (step {snapshot_step}) is ahead of "
-                         f"its log (step {last})")
-    for row in rows:
-        t = Trial.of(row)
+        raise UsageError(f"{snap}: its step {snapshot_step} is ahead of its log "
+                         f"{log_path} (step {last})")
+    for i, t in enumerate(trials):
         if t.step <= snapshot_step:
             continue
+        where = f"{log_path} line {i + 2}"
         if t.step != agent.step + 1:
-            raise UsageError(f"session {sid}: log step {t.step} follows step {agent.step}")
+            raise UsageError(f"{where}: step {t.step} follows step {agent.step}")
         d = agent.learn(t.reward)
         if (d.action, d.param) != (t.action, t.param):
-            raise UsageError(f"session {sid}: replaying step {t.step} gives decision "
+            raise UsageError(f"{where}: replaying step {t.step} gives decision "
                              f"({d.action}, {d.param!r}), the log says ({t.action}, "
                              f"{t.param!r})")
     return agent, snapshot_step, rows
@@ -506,14 +518,7 @@ def _replay(directory: Path, cfg: SessionConfig, sid: str
 def _load_session(directory: Path, snapshot_every: int) -> Session:
     """A session from its directory (see the module docstring); one line if it is damaged."""
     sid = directory.name
-    try:
-        meta = json.loads((directory / "session.json").read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        raise UsageError(f"session {sid}: cannot read session.json ({exc})") from None
-    if meta.get("format") != SESSION_FORMAT or meta.get("version") != SESSION_VERSION:
-        raise UsageError(f"{directory / 'session.json'} is not a session file of version "
-                         f"{SESSION_VERSION}")
-    cfg = SessionConfig.from_json(meta["config"])
+    cfg, created = _read_session_file(directory / "session.json")
     # A snapshot that a crash interrupted: its temporary file was never renamed, never relied on.
     for tmp in stale_temp_files(directory):
         with contextlib.suppress(FileNotFoundError):
@@ -540,7 +545,7 @@ def _load_session(directory: Path, snapshot_every: int) -> Session:
                 if row.get("e_hat"):
                     est.e_hat = float(row["e_hat"])
                     break
-    s = Session(id=sid, directory=directory, config=cfg, created=float(meta["created"]),
+    s = Session(id=sid, directory=directory, config=cfg, created=created,
                 agent=agent, estimator=est, log=log, snapshot_every=snapshot_every,
                 snapshot_step=snapshot_step, history=history)
     s.stopped = _read_stopped(s)
@@ -549,6 +554,42 @@ def _load_session(directory: Path, snapshot_every: int) -> Session:
         s._stop(agent.step, f"the logged steps make the agent's {bad} (parameters "
                             f"{_param_text(s)})")
     return s
+
+
+def _read_session_file(path: Path) -> tuple[SessionConfig, float]:
+    """A session's configuration and creation time from its ``session.json``; one line
+    naming the file when it is unreadable or any field is missing or of the wrong type."""
+    try:
+        meta = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise UsageError(f"{path}: cannot read it ({exc})") from None
+    if not isinstance(meta, dict) or meta.get("format") != SESSION_FORMAT or (
+            meta.get("version") != SESSION_VERSION):
+        raise UsageError(f"{path} is not a session file ({SESSION_FORMAT!r}, version "
+                         f"{SESSION_VERSION})")
+    created = meta.get("created")
+    if isinstance(created, bool) or not isinstance(created, (int, float)) or not (
+            math.isfinite(created)):
+        raise UsageError(f"{path}: 'created' must be a time (a number), not {created!r}")
+    conf = meta.get("config")
+    if not isinstance(conf, dict):
+        raise UsageError(f"{path}: 'config' must be an object, not {conf!r}"[:300])
+    try:
+        if not isinstance(conf.get("model"), str):
+            raise ValueError(f"'model' must be a model name, not {conf.get('model')!r}")
+        hp = conf.get("headpose")
+        if hp is not None and not isinstance(hp, dict):
+            raise ValueError(f"'headpose' must be an object or null, not {hp!r}")
+        if hp is not None and set(hp) != {f.name for f in fields(HeadposeSettings)}:
+            raise ValueError("'headpose' must hold exactly "
+                             + ", ".join(f.name for f in fields(HeadposeSettings)))
+        cfg = SessionConfig.from_json(conf)
+        cfg.new_agent()  # checks the model, the parameters and the options
+        if cfg.headpose is not None:
+            cfg.headpose.estimator()
+    except (UsageError, TypeError, ValueError, KeyError, AttributeError) as exc:
+        raise UsageError(f"{path}: its 'config' is not valid ({exc})"[:400]) from None
+    return cfg, float(created)
 
 
 def _read_stopped(s: Session) -> dict[str, Any] | None:
