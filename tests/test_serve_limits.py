@@ -7,6 +7,8 @@ from __future__ import annotations
 import contextlib
 import resource
 import socket
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -181,3 +183,36 @@ def test_limit_options_checked(tmp_path, capsys, argv, needle):
     rc = main(["serve", "--state-dir", str(tmp_path / "s"), *argv])
     err = capsys.readouterr().err
     assert rc == 2 and needle in err and err.count("\n") == 1
+
+
+def serve_under(tmp_path: Path, soft: int, hard: int, *args: str) -> subprocess.Popen:
+    def limit() -> None:
+        resource.setrlimit(resource.RLIMIT_NOFILE, (soft, hard))
+    return subprocess.Popen(
+        [sys.executable, "-m", "engagerl.cli", "serve", "--state-dir", str(tmp_path / "s"),
+         "--port", "0", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=limit)
+
+
+def test_file_budget_checked_at_start(tmp_path):
+    """Under a 256-file hard limit the defaults (1000 sessions, 1000 connections) are refused
+    in one line; limits that fit start; a soft limit below what is needed is raised."""
+    p = serve_under(tmp_path, 256, 256)
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 2, err
+    assert err.count("\n") == 1 and "open-file limit (256, RLIMIT_NOFILE) cannot hold " \
+        "--max-sessions 1000 (a log each) + --max-connections 1000" in err
+    assert "ulimit -n 2064" in err
+    for soft, hard, args, want in [(256, 256, ("--max-sessions", "90", "--max-connections",
+                                               "100"), 256),
+                                   (256, 4096, (), 2064)]:
+        p = serve_under(tmp_path, soft, hard, *args)
+        try:
+            assert p.stdout is not None
+            line = p.stdout.readline()
+            assert "listening on" in line, p.stderr.read() if p.stderr else line
+            limits = Path(f"/proc/{p.pid}/limits").read_text()
+            assert f"Max open files            {want}" in limits
+        finally:
+            p.kill()
+            p.communicate(timeout=30)

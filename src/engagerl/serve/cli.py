@@ -24,6 +24,10 @@ SWITCH_INTERVAL = 0.0005
 """seconds a thread may hold the GIL while another waits (sys.setswitchinterval; default 0.005)"""
 DEFAULT_PORT = 8750
 KEEP_ALIVE = 5
+FD_RESERVE = 64
+"""open files the server needs beside its sessions' logs and its connections (17 when idle:
+stdio, the event loop, the listening socket, the state directory's lock; then snapshots being
+written and directories being fsynced, up to 2 for each learn thread)"""
 """seconds an idle keep-alive connection stays open (uvicorn's default; ``--keep-alive``)"""
 LOOPBACK_NAMES = ("localhost",)
 
@@ -91,6 +95,32 @@ def serve_limits(args: argparse.Namespace) -> Limits:
         max_connections=args.max_connections or MAX_CONNECTIONS)
 
 
+def check_file_budget(max_sessions: int, max_connections: int) -> int:
+    """Make sure the open-file limit holds a log per session, every connection and the
+    server's own files (raising the soft limit up to the hard one if need be), or refuse in
+    one line. Returns the limit in force. Without this, a server at its limits fails its
+    learns (EMFILE) or stops accepting connections rather than refusing at start."""
+    try:
+        import resource
+    except ImportError:  # pragma: no cover (Windows: no RLIMIT_NOFILE)
+        return -1
+    needed = max_sessions + max_connections + FD_RESERVE
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if soft != resource.RLIM_INFINITY and soft < needed:
+        target = needed if hard == resource.RLIM_INFINITY else min(needed, hard)
+        try:
+            resource.setrlimit(resource.RLIMIT_NOFILE, (target, hard))
+            soft = target
+        except (ValueError, OSError):
+            pass
+    if soft != resource.RLIM_INFINITY and soft < needed:
+        raise UsageError(f"the open-file limit ({soft}, RLIMIT_NOFILE) cannot hold "
+                         f"--max-sessions {max_sessions} (a log each) + --max-connections "
+                         f"{max_connections} + {FD_RESERVE} for the server: lower them, or "
+                         f"raise the limit to {needed} (ulimit -n {needed})")
+    return soft
+
+
 def is_loopback(host: str) -> bool:
     if host in LOOPBACK_NAMES:
         return True
@@ -142,6 +172,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     if args.snapshot_every < 0:
         raise UsageError("--snapshot-every must be >= 0")
     limits = serve_limits(args)
+    check_file_budget(args.max_sessions, limits.max_connections)
     token = read_token(args.token_file) if args.token_file else None
     loopback = is_loopback(args.host)
     if not loopback and token is None:
