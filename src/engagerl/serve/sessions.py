@@ -54,6 +54,15 @@ ID_RE = re.compile(r"^[A-Za-z0-9_-]{22}$")
 """A session id: 16 random bytes from :mod:`secrets`, URL-safe base64 (22 characters)."""
 HISTORY = 2000
 """trials kept in memory per session for the dashboard (older ones are read from the log)"""
+STABLE_FROM = {"tau1": 0.5, "tau2": 0.5}
+"""Lowest values where a rule stays finite, stricter than models.PARAM_DOCS (whose ranges the
+original's random searches draw from): the averages move by (x - r) / tau, so below 0.5 each
+step multiplies their error by |1 - 1/tau| > 1. Against rewards in [-1, 1] chosen to grow
+them, tau1 = 0.4 gives NaN sigma after 1746 steps, 0.49 after 17 628; 0.5 stays finite over
+20 000 (tests/test_serve_finite.py)."""
+STOPPED_FILE = "stopped.json"
+"""a stopped session's mark: ``{"format", "step", "reason"}``"""
+STOPPED_FORMAT = "engagerl-serve-stopped"
 
 
 class SessionNotFound(LookupError):
@@ -66,6 +75,16 @@ class StorageFull(OSError):
 
 class StepConflict(ValueError):
     """The client's ``step`` is not the session's: a retry of an applied step (HTTP 409)."""
+
+
+class Diverged(UsageError):
+    """This learn would make the agent's numbers non-finite: refused, nothing logged, and the
+    session is stopped (HTTP 422)."""
+
+
+class SessionStopped(RuntimeError):
+    """The session was stopped (its numbers would have become non-finite): it learns no more
+    (HTTP 409); every other route still answers."""
 
 
 @dataclass(frozen=True)
@@ -193,7 +212,13 @@ def resolve_config(*, model: str | None, preset: str | None, params: Mapping[str
                         param_min=task.param_min, param_max=task.param_max,
                         grid_step=task.grid_step, cacla=cacla, sigma_trend=trend,
                         headpose=hp, label=label)
-    cfg.new_agent()  # checks the parameters and the options, with the agent's own messages
+    agent = cfg.new_agent()  # checks the parameters and the options, with the agent's own
+    for name, floor in STABLE_FROM.items():  # messages; then the stricter floors
+        value = agent.params[name]
+        if name in agent.model.uses and value < floor:
+            raise UsageError(f"{name}={value:g}: a served session needs {name} >= {floor:g} "
+                             "(below it the reward average's update overshoots more each step "
+                             "and the agent's numbers become NaN)")
     return cfg
 
 
@@ -235,12 +260,17 @@ class Trial:
     def of(cls, row: Mapping[str, Any]) -> Trial:
         """From a log record (numbers) or a row read back (text; empty = not estimated)."""
         kw: dict[str, Any] = {}
-        for name in _TRIAL_FIELDS:
-            v = row.get(name)
-            if name in _TRIAL_INTS:
-                kw[name] = int(v)  # type: ignore[arg-type]
-            else:
-                kw[name] = math.nan if v is None or v == "" else float(v)
+        name = ""
+        try:
+            for name in _TRIAL_FIELDS:
+                v = row.get(name)
+                if name in _TRIAL_INTS:
+                    kw[name] = int(v)  # type: ignore[arg-type]
+                else:
+                    kw[name] = math.nan if v is None or v == "" else float(v)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name} {row.get(name)!r} is not a "
+                             f"{'whole number' if name in _TRIAL_INTS else 'number'}") from None
         return cls(**kw)
 
     def to_json(self) -> dict[str, Any]:
@@ -269,6 +299,8 @@ class Session:
     history: deque[Trial] = field(default_factory=lambda: deque(maxlen=HISTORY))
     lock: threading.Lock = field(default_factory=threading.Lock)
     on_trial: Callable[[Session, Trial], None] | None = None
+    stopped: dict[str, Any] | None = None
+    """``{"step", "reason"}`` once the session is stopped (``stopped.json``), else None"""
 
     # -- the files ---------------------------------------------------------------------
     @property
@@ -278,6 +310,10 @@ class Session:
     @property
     def snapshot_path(self) -> Path:
         return self.directory / "agent.json"
+
+    @property
+    def stopped_path(self) -> Path:
+        return self.directory / STOPPED_FILE
 
     @property
     def decision(self) -> Decision:
@@ -301,6 +337,10 @@ class Session:
         durably, take the next decision. Raises :class:`StepConflict` (nothing done) when
         ``expect_step`` is given and is not :attr:`step`; :class:`StorageFull` (nothing
         done) when the log cannot be written."""
+        if self.stopped is not None:
+            raise SessionStopped(f"this session was stopped at step {self.stopped['step']}: "
+                                 f"{self.stopped['reason']}; it learns no more (GET, trials "
+                                 "and DELETE still answer); create another session")
         if expect_step is not None and expect_step != self.step:
             raise StepConflict(f"this session has learned {self.step} steps, the request "
                                f"says {expect_step}: it was already applied, or a step is "
@@ -322,6 +362,15 @@ class Session:
         if reward is None:
             raise UsageError("give 'reward', or 'yaws' and 'target_yaw'")
         self.agent.learn(reward)
+        bad = self.agent.nonfinite()
+        if bad is not None:  # refused before anything is logged; the session stops here
+            step = self.step
+            self._restore_agent()
+            why = (f"the reward {reward!r} of step {step} makes the agent's {bad}, so its "
+                   f"parameters ({_param_text(self)}) lie where its rules diverge")
+            self._stop(step, why)
+            raise Diverged(f"{why}: the step was not learned and the session is stopped; "
+                           "create a new session with other parameters")
         record = agent_record(self.agent, executed, reward, e_hat=e_hat, interval=interval,
                               target_yaw=target_yaw, yaws=yaws)
         try:
@@ -342,6 +391,12 @@ class Session:
         if self.on_trial is not None:
             self.on_trial(self, trial)
         return trial
+
+    def _stop(self, step: int, reason: str) -> None:
+        """Mark the session stopped, durably (``stopped.json``), best effort on a full disk."""
+        self.stopped = {"step": step, "reason": reason}
+        with contextlib.suppress(OSError):
+            _write_json_durable(self.stopped_path, {"format": STOPPED_FORMAT, **self.stopped})
 
     def _restore_agent(self) -> None:
         """Back to the last logged step: the snapshot, then the logged rewards after it."""
@@ -370,17 +425,19 @@ class Session:
                 "params": {k: v for k, v in self.agent.params.items()
                            if k in self.agent.model.uses},
                 "seed": self.config.seed, "created": self.created, "step": self.step,
-                "decision": {"action": d.action, "param": d.param},
-                "beta": self.agent.beta, "sigma": self.agent.sigma,
-                "e_hat": _none_if_nan(self.e_hat), "snapshot_step": self.snapshot_step}
+                "decision": {"action": d.action, "param": _none_if_nan(d.param)},
+                "beta": _none_if_nan(self.agent.beta), "sigma": _none_if_nan(self.agent.sigma),
+                "e_hat": _none_if_nan(self.e_hat), "snapshot_step": self.snapshot_step,
+                "stopped": self.stopped}
 
     def details(self) -> dict[str, Any]:
+        # a non-finite number (a session stopped by an older engagerl) is null: strict JSON
         out = self.summary()
         out["config"] = self.config.to_json()
-        out["q_values"] = self.agent.q_values.tolist()
-        out["probabilities"] = self.agent.probabilities.tolist()
-        out["actor_outputs"] = self.agent.actor_outputs.tolist()
-        out["meta"] = self.agent.meta
+        out["q_values"] = [_none_if_nan(x) for x in self.agent.q_values.tolist()]
+        out["probabilities"] = [_none_if_nan(x) for x in self.agent.probabilities.tolist()]
+        out["actor_outputs"] = [_none_if_nan(x) for x in self.agent.actor_outputs.tolist()]
+        out["meta"] = _none_if_nan(self.agent.meta)
         return out
 
     def trials(self, since: int = -1, limit: int = 5000) -> list[dict[str, Any]]:
@@ -396,6 +453,11 @@ class Session:
 
 def _none_if_nan(x: float) -> float | None:
     return x if math.isfinite(x) else None
+
+
+def _param_text(s: Session) -> str:
+    uses = s.agent.model.uses
+    return ", ".join(f"{k}={v:g}" for k, v in s.agent.params.items() if k in uses)
 
 
 def _storage_error(exc: OSError, what: str) -> StorageFull:
@@ -428,19 +490,26 @@ def _replay(directory: Path, cfg: SessionConfig, sid: str
     snapshot_step = agent.step
     log_path = directory / "log.csv"
     rows = read_session_log(log_path) if log_path.exists() else []
-    last = int(rows[-1]["step"]) if rows else 0
+    trials = []
+    for i, row in enumerate(rows):
+        try:
+            trials.append(Trial.of(row))
+        except ValueError as exc:
+            raise UsageError(f"{log_path} line {i + 2}: {exc}: the line is damaged; "
+                             "see docs/robot.md, 'What is durable, and restarts'") from None
+    last = trials[-1].step if trials else 0
     if last < snapshot_step:
-        raise UsageError(f"session {sid}: its snapshot (step {snapshot_step}) is ahead of "
-                         f"its log (step {last})")
-    for row in rows:
-        t = Trial.of(row)
+        raise UsageError(f"{snap}: its step {snapshot_step} is ahead of its log "
+                         f"{log_path} (step {last})")
+    for i, t in enumerate(trials):
         if t.step <= snapshot_step:
             continue
+        where = f"{log_path} line {i + 2}"
         if t.step != agent.step + 1:
-            raise UsageError(f"session {sid}: log step {t.step} follows step {agent.step}")
+            raise UsageError(f"{where}: step {t.step} follows step {agent.step}")
         d = agent.learn(t.reward)
         if (d.action, d.param) != (t.action, t.param):
-            raise UsageError(f"session {sid}: replaying step {t.step} gives decision "
+            raise UsageError(f"{where}: replaying step {t.step} gives decision "
                              f"({d.action}, {d.param!r}), the log says ({t.action}, "
                              f"{t.param!r})")
     return agent, snapshot_step, rows
@@ -449,14 +518,7 @@ def _replay(directory: Path, cfg: SessionConfig, sid: str
 def _load_session(directory: Path, snapshot_every: int) -> Session:
     """A session from its directory (see the module docstring); one line if it is damaged."""
     sid = directory.name
-    try:
-        meta = json.loads((directory / "session.json").read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        raise UsageError(f"session {sid}: cannot read session.json ({exc})") from None
-    if meta.get("format") != SESSION_FORMAT or meta.get("version") != SESSION_VERSION:
-        raise UsageError(f"{directory / 'session.json'} is not a session file of version "
-                         f"{SESSION_VERSION}")
-    cfg = SessionConfig.from_json(meta["config"])
+    cfg, created = _read_session_file(directory / "session.json")
     # A snapshot that a crash interrupted: its temporary file was never renamed, never relied on.
     for tmp in stale_temp_files(directory):
         with contextlib.suppress(FileNotFoundError):
@@ -483,9 +545,67 @@ def _load_session(directory: Path, snapshot_every: int) -> Session:
                 if row.get("e_hat"):
                     est.e_hat = float(row["e_hat"])
                     break
-    return Session(id=sid, directory=directory, config=cfg, created=float(meta["created"]),
-                   agent=agent, estimator=est, log=log, snapshot_every=snapshot_every,
-                   snapshot_step=snapshot_step, history=history)
+    s = Session(id=sid, directory=directory, config=cfg, created=created,
+                agent=agent, estimator=est, log=log, snapshot_every=snapshot_every,
+                snapshot_step=snapshot_step, history=history)
+    s.stopped = _read_stopped(s)
+    bad = agent.nonfinite()
+    if bad is not None and s.stopped is None:  # logged by an engagerl without the check
+        s._stop(agent.step, f"the logged steps make the agent's {bad} (parameters "
+                            f"{_param_text(s)})")
+    return s
+
+
+def _read_session_file(path: Path) -> tuple[SessionConfig, float]:
+    """A session's configuration and creation time from its ``session.json``; one line
+    naming the file when it is unreadable or any field is missing or of the wrong type."""
+    try:
+        meta = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise UsageError(f"{path}: cannot read it ({exc})") from None
+    if not isinstance(meta, dict) or meta.get("format") != SESSION_FORMAT or (
+            meta.get("version") != SESSION_VERSION):
+        raise UsageError(f"{path} is not a session file ({SESSION_FORMAT!r}, version "
+                         f"{SESSION_VERSION})")
+    created = meta.get("created")
+    if isinstance(created, bool) or not isinstance(created, (int, float)) or not (
+            math.isfinite(created)):
+        raise UsageError(f"{path}: 'created' must be a time (a number), not {created!r}")
+    conf = meta.get("config")
+    if not isinstance(conf, dict):
+        raise UsageError(f"{path}: 'config' must be an object, not {conf!r}"[:300])
+    try:
+        if not isinstance(conf.get("model"), str):
+            raise ValueError(f"'model' must be a model name, not {conf.get('model')!r}")
+        hp = conf.get("headpose")
+        if hp is not None and not isinstance(hp, dict):
+            raise ValueError(f"'headpose' must be an object or null, not {hp!r}")
+        if hp is not None and set(hp) != {f.name for f in fields(HeadposeSettings)}:
+            raise ValueError("'headpose' must hold exactly "
+                             + ", ".join(f.name for f in fields(HeadposeSettings)))
+        cfg = SessionConfig.from_json(conf)
+        cfg.new_agent()  # checks the model, the parameters and the options
+        if cfg.headpose is not None:
+            cfg.headpose.estimator()
+    except (UsageError, TypeError, ValueError, KeyError, AttributeError) as exc:
+        raise UsageError(f"{path}: its 'config' is not valid ({exc})"[:400]) from None
+    return cfg, float(created)
+
+
+def _read_stopped(s: Session) -> dict[str, Any] | None:
+    p = s.stopped_path
+    if not p.exists():
+        return None
+    try:
+        d = json.loads(p.read_text(encoding="utf-8"))
+        ok = (isinstance(d, dict) and d.get("format") == STOPPED_FORMAT
+              and isinstance(d.get("step"), int) and isinstance(d.get("reason"), str))
+    except (OSError, ValueError):
+        ok = False
+    if not ok:
+        raise UsageError(f"{p}: not a stopped-session mark ({STOPPED_FORMAT!r} with 'step' "
+                         "and 'reason'); remove the file to let the session learn again")
+    return {"step": d["step"], "reason": d["reason"]}
 
 
 class SessionStore:
