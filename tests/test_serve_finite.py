@@ -8,8 +8,8 @@ import json
 
 import pytest
 
-from engagerl import kernel
 from engagerl.agent import OnlineAgent
+from engagerl.kernels import layout
 
 pytest.importorskip("starlette", reason="needs the 'serve' extra")
 
@@ -30,7 +30,7 @@ def adversarial_run(model: str, params: dict, steps: int) -> int | None:
     stop being finite, or None."""
     agent = OnlineAgent(model, params)
     agent.act()
-    cell = kernel.C_R_SHORT if "tau1" in params else kernel.C_R_LONG
+    cell = layout.C_R_SHORT if "tau1" in params else layout.C_R_LONG
     for t in range(1, steps + 1):
         agent.learn(-1.0 if agent._sc[cell] > 0 else 1.0)
         if agent.nonfinite() is not None:
