@@ -71,7 +71,7 @@ def test_vexp32_edges():
 @numba.njit(cache=True)
 def _helpers(x, y, z):
     return (fp32._fexp(x), fp32._sigmoid_width(y, x), fp32._reward(x, y, y, x, y),
-        fp32._unit(np.float32, z), fp32._unit(np.float64, z))
+            fp32._unit(np.float32, z), fp32._unit(np.float64, z))
 
 
 @numba.njit(cache=True)
@@ -232,7 +232,7 @@ def test_helpers_are_chosen_by_type():
     # With float64 arguments each is the float64 function, to the bit.
     r64 = _helpers64(-0.3, 2.0, z)
     assert r64 == (vmath.vexp(-0.3), rules.sigmoid_width(2.0, -0.3),
-                  reward(-0.3, 2.0, 2.0, -0.3, 2.0))
+                   reward(-0.3, 2.0, 2.0, -0.3, 2.0))
 
 
 @numba.njit(cache=True)

@@ -261,7 +261,7 @@ def simulate(
     t0 = time.perf_counter()
     # auto: a small slice of a softmax model in float64 is faster on the scalar path.
     small_to_scalar = (asked == "auto" and batch is lockstep_softmax.simulate_lockstep
-                               and precision == "float64")
+                       and precision == "float64")
     for lo in range(0, runs, width):
         hi = min(runs, lo + width)
         tr_slice = tr[:, lo:hi] if trace else tr
