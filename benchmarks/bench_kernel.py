@@ -27,11 +27,11 @@ from typing import Any
 
 CHILD = """
 import json, resource, sys
-from engagerl.engine import simulate
+from engagerl.engine import simulate, warm_up
 from engagerl.models import preset_params
 from engagerl.task import TaskConfig
 R, T = int(sys.argv[1]), int(sys.argv[2])
-simulate("meta", {}, runs=2, task=TaskConfig(blocks=1, block_length=10))
+warm_up("meta")
 base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 simulate("meta", preset_params("meta", "tcds-best"), runs=R,
          task=TaskConfig(blocks=max(1, T // 1000), block_length=min(T, 1000)))
@@ -42,13 +42,13 @@ print(json.dumps({"R": R, "T": T, "extra_mib": (peak - base) / 1024}))
 
 CPU_CHILD = """
 import json, sys, time
-from engagerl.engine import simulate
+from engagerl.engine import simulate, warm_up
 from engagerl.models import best_preset, preset_params
 from engagerl.task import TaskConfig
 model, R = sys.argv[1], int(sys.argv[2])
 task = TaskConfig(block_length=1000, blocks=5)
 p = preset_params(model, best_preset(model))
-simulate(model, p, runs=2, task=task)
+warm_up(model, task)
 best = 0.0
 for _ in range(3):
     c0 = time.process_time()

@@ -40,9 +40,9 @@ def _load() -> str:
 
 def _warm() -> None:
     """Import the engine and load the compiled kernel in a worker."""
-    from engagerl.engine import simulate
+    from engagerl.engine import warm_up
 
-    simulate("meta", runs=1, seed=0)
+    warm_up("meta")
 
 
 def measure(spec: SweepSpec, executor: Executor, chunk_size: int | None = None
@@ -88,11 +88,11 @@ def main(argv: list[str] | None = None) -> int:
 
     import numba
 
-    from engagerl.engine import simulate
+    from engagerl.engine import warm_up
     from engagerl.sweep.executors import DaskExecutor, InProcessExecutor, LocalExecutor
     from engagerl.sweep.spec import load_spec, with_overrides
 
-    simulate("meta", runs=2, seed=0)  # compile or load the kernel before timing anything
+    warm_up("meta")  # compile or load every kernel before timing anything
     base = load_spec("meta-random")
     spec = with_overrides(base, samples=args.samples)
     cores = os.cpu_count() or 1

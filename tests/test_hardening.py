@@ -398,15 +398,32 @@ def test_bench_default_sizes_are_short():
     assert max(QUICK_SIZES) <= 1000 < max(FULL_SIZES)
 
 
-def test_compile_notice_speaks_only_when_slow(capsys):
-    from engagerl.progress import compile_notice
+def test_compile_notice_names_the_kernel_and_its_time():
+    import io
 
-    with compile_notice(True, after=0.05):
-        time.sleep(0.3)
-    assert "compiling the kernel" in capsys.readouterr().err
-    with compile_notice(True, after=5.0):
-        pass
-    assert capsys.readouterr().err == ""
+    import numba
+    import numba.core.event as ev
+
+    from engagerl.progress import COMPILE_SECONDS, compile_listener
+
+    def probe(x):
+        return x + 1
+
+    probe.__module__ = "engagerl.kernels.scalar"  # a project kernel, for the listener
+    probe.__qualname__ = "run_agent"
+    out = io.StringIO()
+    listener = compile_listener(out)
+    ev.register("numba:compile", listener)
+    try:
+        numba.njit(probe)(1)
+        numba.njit(lambda x: x)(1)  # not the project's: no notice
+    finally:
+        ev.unregister("numba:compile", listener)
+    lines = out.getvalue().splitlines()
+    assert len(lines) == 2, lines
+    assert lines[0].startswith("engagerl: compiling kernels.scalar.run_agent (about "
+                               f"{COMPILE_SECONDS['engagerl.kernels.scalar.run_agent']} s")
+    assert lines[1].startswith("engagerl: compiled kernels.scalar.run_agent in ")
 
 
 # -- 14. Gymnasium ------------------------------------------------------------------------------

@@ -155,6 +155,9 @@ def test_lanes_for_small_batches():
 
 
 def test_auto_puts_a_small_softmax_batch_on_the_scalar_path(monkeypatch):
+    import engagerl.engine as engine
+
+    monkeypatch.setattr(engine, "kernel_ready", lambda *a, **k: True)  # compiled: no cold rule
     calls = []
     real = lockstep_softmax.simulate_lockstep
 

@@ -10,7 +10,7 @@ from collections.abc import Callable
 import numba
 
 from engagerl.agent import OnlineAgent
-from engagerl.engine import simulate
+from engagerl.engine import simulate, warm_up
 from engagerl.errors import UsageError
 from engagerl.models import MODELS, best_preset, preset_params
 from engagerl.task import TaskConfig
@@ -57,7 +57,7 @@ def run_bench(models: list[str] | None = None, sizes: list[int] | None = None,
     rows: list[dict[str, object]] = []
     for m in names:
         params = preset_params(m, best_preset(m))  # tuned for the baselines
-        simulate(m, params, runs=2, task=task)  # compile / load the kernel
+        warm_up(m, task)  # compile / load every kernel `simulate` may run for it
         for R in sizes:
             best = 0.0
             for _ in range(repeats):

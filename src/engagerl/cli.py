@@ -72,7 +72,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from engagerl.engine import simulate
     from engagerl.io import check_output_file, write_csv_atomic
     from engagerl.kernels.rng import check_seed
-    from engagerl.progress import compile_notice, progress_bar, wants_progress
+    from engagerl.progress import progress_bar, wants_progress
 
     name, params, task, agent = resolve(args)
     if args.runs < 1:
@@ -81,8 +81,6 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.out:
         check_output_file(args.out)
     show = wants_progress(args.no_progress)
-    with compile_notice(show):
-        simulate(name, params, runs=1, seed=seed, task=task, agent=agent)
     with progress_bar(args.runs, f"{name}", show) as advance:
         res = simulate(name, params, runs=args.runs, seed=seed, task=task, agent=agent,
                        progress=advance)
@@ -143,14 +141,14 @@ def cmd_bench(args: argparse.Namespace) -> int:
         raise UsageError("--steps must be >= 1")
     models = [m.strip() for m in args.models.split(",")] if args.models else None
     from engagerl.models import MODELS
-    from engagerl.progress import compile_notice, progress_bar, wants_progress
+    from engagerl.progress import progress_bar, wants_progress
 
     show_bar = wants_progress(args.no_progress)
     n_rows = len(models or MODELS) * (len(sizes) + 1)
     head, rule, *_ = format_table([]).split("\n")
     if not args.json:
         print(head, rule, sep="\n", flush=True)
-    with compile_notice(show_bar), progress_bar(n_rows, "bench", show_bar, unit="row") as adv:
+    with progress_bar(n_rows, "bench", show_bar, unit="row") as adv:
         def show(row: dict[str, object]) -> None:
             if not args.json:
                 print(format_row(row), flush=True)
@@ -226,6 +224,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if threading.current_thread() is threading.main_thread():
         previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
+        from engagerl.progress import install_compile_notices
+
+        install_compile_notices()  # a first run compiles kernels: say so, terminal or not
         code = handler(args)
         sys.stdout.flush()  # a closed pipe shows here, inside the handlers below
         return code

@@ -29,6 +29,7 @@ from engagerl.models import (
 from engagerl.task import TaskConfig
 
 TCDS_FEATURES: tuple[float, ...] = (0.0, 1.0, 1.0, 0.0, 0.0)
+
 TRACE_FIELDS = ("engagement", "e_hat", "reward", "action", "param", "beta", "sigma")
 REPLAY_COLUMNS: tuple[str, ...] = (
     *(f"q{j}" for j in range(1, 7)), *(f"act{j}" for j in range(1, 7)), "V", "delta",
@@ -50,8 +51,9 @@ BACKENDS = ("auto", "scalar", "lockstep")
 :func:`engagerl.kernels.lockstep.softmax.supports` accepts, and the bandit baselines by
 :mod:`engagerl.kernels.lockstep.bandits`); ``auto`` (the default, and what sweeps use) whichever is
 faster for the batch: the lockstep path where it applies, except a slice of fewer than
-:data:`SCALAR_BELOW` runs of a softmax model in float64, which the scalar path computes.
-In float64 the two give the same bits (every path takes its exponentials from
+:data:`SCALAR_BELOW` runs of a softmax model in float64, which the scalar path computes,
+as it does small batches while the lockstep kernel is not yet compiled
+(:data:`COLD_SCALAR_STEPS`). In float64 the two give the same bits (every path takes its exponentials from
 :func:`engagerl.kernels.vmath.vexp`; tests/test_kernel_lockstep.py compares their traces), so
 the choice never changes a result."""
 
@@ -63,6 +65,51 @@ scalar path 1.1-1.2x faster for meta and fixed; at R = 8 in one 8-lane block, me
 faster than the scalar path and fixed even with it, at R = 12 fixed 1.4x). The Kalman
 models and the baselines stay on the lockstep path, which is faster for them at every
 size."""
+
+COLD_SCALAR_STEPS = 200_000_000
+"""Under ``auto``, while the softmax models' lockstep kernel is not compiled (in this
+process or in Numba's on-disk cache), their batches take the scalar path, in float64, until
+this many
+agent-steps have run there in the process: the lockstep block loop takes about 140 s to
+compile on the 2-core machine and the scalar loop about 40 s (``benchmarks/cold_start.py``),
+and the scalar path runs about 1.3e7 agent-steps/s against the lockstep path's 4e7, so
+below about 2e9 agent-steps the scalar path finishes first. The two give the same bits,
+so the choice never changes a result; :func:`warm_up` compiles every path of a model."""
+
+_cold_steps = [0]  # agent-steps sent to the scalar path because a lockstep kernel was cold
+
+
+def kernel_ready(disp: object, precision: str = "float64") -> bool:
+    """Whether calling the jitted function `disp` would not compile: it has a compiled
+    version in this process, or (for the softmax block loop, one for `precision`) in Numba's
+    on-disk cache, whose index Numba drops when the source changes."""
+    def fits(sig: tuple[object, ...]) -> bool:
+        return disp is not lockstep_softmax._block_loop or str(sig[-1]) == f"class({precision})"
+
+    if any(fits(sig) for sig in getattr(disp, "signatures", ())):
+        return True
+    try:  # Numba's cache index: (signature, this CPU's codegen, source stamp) -> file
+        index = disp._cache._cache_file._load_index()  # type: ignore[attr-defined]
+        here = disp.targetctx.codegen().magic_tuple()  # type: ignore[attr-defined]
+    except Exception:  # no cache, or an unreadable one: a call compiles
+        return False
+    return any(key[1] == here and fits(key[0]) for key in index)
+
+
+def warm_up(model: str, task: TaskConfig | None = None, agent: AgentOptions | None = None,
+            precision: str = "float64") -> None:
+    """Compile (or load from the cache) every kernel :func:`simulate` may run for `model` on
+    `task` in `precision`, so that nothing compiles inside a later timing."""
+    task = task or TaskConfig(blocks=1, block_length=10)
+    if precision == "float64":
+        simulate(model, {}, runs=1, task=task, agent=agent, backend="scalar")
+    opts = option_vector(get_model(model), task, agent or AgentOptions())
+    n_features = len(sparse_features((agent or AgentOptions()).features)[0])
+    if (lockstep_bandits.supports(opts, task.n_actions, n_features)
+            or lockstep_softmax.supports(opts, task.n_actions, n_features)):
+        simulate(model, {}, runs=SCALAR_BELOW, task=task, agent=agent, backend="lockstep",
+                 precision=precision)
+
 
 # The time of a 16-lane block against an 8-lane one (meta, 2 threads: 3.2e7 agent-steps/s
 # in 8-lane blocks at R = 16, 4.2e7 in 16-lane blocks at R = 32): in units of 8 lanes.
@@ -259,9 +306,14 @@ def simulate(
     # (seed, run id), so slicing changes nothing in the results.
     width = max(1, SLICE_STEPS // max(T, 1))
     t0 = time.perf_counter()
-    # auto: a small slice of a softmax model in float64 is faster on the scalar path.
+    # auto: a small slice of a softmax model in float64 is faster on the scalar path, and so
+    # is a small batch whose lockstep kernel would first have to compile (COLD_SCALAR_STEPS).
     small_to_scalar = (asked == "auto" and batch is lockstep_softmax.simulate_lockstep
                        and precision == "float64")
+    if (small_to_scalar and _cold_steps[0] + runs * T <= COLD_SCALAR_STEPS
+            and not kernel_ready(lockstep_softmax._block_loop)):
+        _cold_steps[0] += runs * T
+        batch = None
     for lo in range(0, runs, width):
         hi = min(runs, lo + width)
         tr_slice = tr[:, lo:hi] if trace else tr

@@ -1,11 +1,11 @@
-"""Progress on long commands: a bar on a terminal, and a word while the kernel compiles."""
+"""Progress on long commands: a bar on a terminal, and a notice while a kernel compiles."""
 
 from __future__ import annotations
 
 import contextlib
 import sys
-import threading
 from collections.abc import Callable, Iterator
+from typing import TextIO
 
 
 def wants_progress(no_progress: bool = False) -> bool:
@@ -33,19 +33,63 @@ def progress_bar(total: int, desc: str, enabled: bool, unit: str = "run"
             bar.close()
 
 
-@contextlib.contextmanager
-def compile_notice(enabled: bool = True, after: float = 1.0) -> Iterator[None]:
-    """Say what is happening when a call takes more than `after` seconds: on a fresh install
-    the first call compiles the kernel (about 30 s, once; later processes load the cache)."""
-    timer = None
-    if enabled:
-        timer = threading.Timer(after, lambda: print(
-            "compiling the kernel (first use after an install or update, about 30 s; "
-            "later runs load it from the cache) ...", file=sys.stderr, flush=True))
-        timer.daemon = True
-        timer.start()
-    try:
-        yield
-    finally:
-        if timer is not None:
-            timer.cancel()
+COMPILE_SECONDS = {
+    "engagerl.kernels.scalar.simulate_batch": 40,
+    "engagerl.kernels.scalar.run_agent": 40,
+    "engagerl.kernels.scalar.drive_task": 10,
+    "engagerl.kernels.lockstep.softmax._block_loop": 140,
+}
+"""About how long each kernel takes to compile on the project's 2-core machine, measured by
+``python benchmarks/cold_start.py`` (the scalar loop 37-45 s, the softmax block loop
+137 s, on a shared machine); a kernel not listed is said to take "up to a few minutes"."""
+
+_notices: list[object] = []
+
+
+def compile_listener(stream: TextIO | None = None) -> object:
+    """A Numba event listener that writes, to `stream` (stderr by default), a line when one
+    of the project's kernels starts to compile (its name, and for about how long) and one
+    when it is done; kernels it compiles inside a kernel are part of that one."""
+    import time
+
+    import numba.core.event as ev
+
+    class Notices(ev.Listener):
+        depth = 0
+        started = 0.0
+        name = ""
+
+        def on_start(self, event: ev.Event) -> None:
+            self.depth += 1
+            if self.depth != 1:
+                return
+            func = event.data["dispatcher"].py_func
+            self.name = f"{func.__module__ or 'engagerl.generated'}.{func.__qualname__}"
+            self.started = time.perf_counter()
+            if self.name.startswith("engagerl."):
+                about = COMPILE_SECONDS.get(self.name)
+                eta = f"about {about} s" if about else "up to a few minutes"
+                print(f"engagerl: compiling {self.name.removeprefix('engagerl.')} "
+                      f"({eta} on a 2-core machine; once after an install or update, "
+                      f"then loaded from the cache) ...", file=stream or sys.stderr, flush=True)
+
+        def on_end(self, event: ev.Event) -> None:
+            self.depth -= 1
+            if self.depth == 0 and self.name.startswith("engagerl."):
+                print(f"engagerl: compiled {self.name.removeprefix('engagerl.')} in "
+                      f"{time.perf_counter() - self.started:.0f} s", file=stream or sys.stderr,
+                      flush=True)
+
+    return Notices()
+
+
+def install_compile_notices() -> None:
+    """From now on, say on stderr (terminal or not) when one of the project's kernels
+    compiles (:func:`compile_listener`): on a fresh install, or after an update, the first
+    command that needs a kernel compiles it, and later ones load Numba's cache. Once per
+    process."""
+    if not _notices:
+        import numba.core.event as ev
+
+        _notices.append(compile_listener())
+        ev.register("numba:compile", _notices[0])
