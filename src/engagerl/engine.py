@@ -46,16 +46,16 @@ SIGMA2Q_INIT = 1.0
 SLICE_STEPS = 5_000_000
 BACKENDS = ("auto", "scalar", "lockstep")
 """Batched paths of :func:`simulate`: ``scalar`` one run at a time
-(:func:`engagerl.kernels.scalar.run_agent`, every model); ``lockstep`` blocks of runs together
-(:mod:`engagerl.kernels.lockstep`, vectorised across runs; the models and tasks
+(:func:`engagerl.kernels.scalar.run_agent`, every model); ``lockstep`` blocks of runs
+together (:mod:`engagerl.kernels.lockstep`, vectorised across runs; the models and tasks
 :func:`engagerl.kernels.lockstep.softmax.supports` accepts, and the bandit baselines by
-:mod:`engagerl.kernels.lockstep.bandits`); ``auto`` (the default, and what sweeps use) whichever is
-faster for the batch: the lockstep path where it applies, except a slice of fewer than
-:data:`SCALAR_BELOW` runs of a softmax model in float64, which the scalar path computes,
-as it does small batches while the lockstep kernel is not yet compiled
-(:data:`COLD_SCALAR_STEPS`). In float64 the two give the same bits (every path takes its exponentials from
-:func:`engagerl.kernels.vmath.vexp`; tests/test_kernel_lockstep.py compares their traces), so
-the choice never changes a result."""
+:mod:`engagerl.kernels.lockstep.bandits`); ``auto`` (the default, and what sweeps use)
+whichever is faster for the batch: the lockstep path where it applies, except a slice of
+fewer than :data:`SCALAR_BELOW` runs of a softmax model in float64, which the scalar path
+computes, as it does small batches while the lockstep kernel is not yet compiled
+(:data:`COLD_SCALAR_STEPS`). In float64 the two give the same bits (every path takes its
+exponentials from :func:`engagerl.kernels.vmath.vexp`; tests/test_kernel_lockstep.py
+compares their traces), so the choice never changes a result."""
 
 SCALAR_BELOW = 8
 """Under ``auto``, fewer runs than this of fixed, sigma2q, hybrid, meta or meta-2 (float64)
