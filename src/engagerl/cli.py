@@ -17,6 +17,7 @@ import signal
 import sys
 import threading
 from collections.abc import Callable, Sequence
+from typing import NoReturn
 
 import numpy as np
 
@@ -29,6 +30,24 @@ Handler = Callable[[argparse.Namespace], int]
 # `handler` on its parsers with set_defaults(handler=...).
 PLUGIN_MODULES = ("engagerl.experiments.cli", "engagerl.sweep.cli", "engagerl.serve.cli",
                   "engagerl.scene.cli", "engagerl.compare.cli", "engagerl.trackers_cli")
+
+
+class CommandLineError(UsageError):
+    """A mistake argparse finds (an unknown command or option, a value of the wrong type, a
+    missing argument), reported like every other :class:`UsageError`: one line, exit 2."""
+
+    def __init__(self, prog: str, message: str) -> None:
+        super().__init__(message)
+        self.prog = prog
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse's parser, whose mistakes are one line naming ``--help`` instead of the whole
+    usage text (subcommands' parsers are of this class too: ``add_subparsers`` takes the
+    parent's)."""
+
+    def error(self, message: str) -> NoReturn:
+        raise CommandLineError(self.prog, message)
 
 
 def _model_args(p: argparse.ArgumentParser) -> None:
@@ -165,7 +184,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="engagerl",
         description="Hybrid RL with meta-learned exploration for engagement-driven interaction.")
     parser.add_argument("--version", action="version", version=f"engagerl {__version__}")
@@ -216,7 +235,11 @@ def _on_sigterm(signum: int, frame: object) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except CommandLineError as exc:
+        print(f"{exc.prog}: error: {exc}; see '{exc.prog} --help'", file=sys.stderr)
+        return 2
     handler: Handler | None = getattr(args, "handler", None)
     if handler is None:
         parser.print_help()

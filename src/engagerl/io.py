@@ -22,13 +22,14 @@ import fcntl
 import os
 import re
 import secrets
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Generator, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import IO
 
 import numpy as np
 
 from engagerl.errors import UsageError
+from engagerl.limits import MAX_LINE_BYTES, MAX_TEXT_BYTES, format_bytes
 
 # Temporary files are named ".<target name>.<pid>-<random>.tmp" beside their target.
 _TEMP_RE = re.compile(r"^\.(?P<name>.+)\.(?P<pid>\d+)-[0-9a-f]{8}\.tmp$")
@@ -221,6 +222,14 @@ def check_output_file(path: str | os.PathLike[str], *, inputs: Iterable[str | os
     return p
 
 
+def check_png_name(path: str | os.PathLike[str], *, what: str) -> None:
+    """Refuse an image output whose name does not end in ``.png`` (the file is a PNG whatever
+    its name, and a viewer goes by the name)."""
+    if Path(path).suffix.lower() != ".png":
+        raise UsageError(f"{what} {path}: the image is written as PNG; give a name ending in "
+                         ".png")
+
+
 def check_output_dir(path: str | os.PathLike[str], *, what: str = "--out") -> Path:
     """Check, before any work, that `path` is, or can be created as, a writable directory.
 
@@ -252,10 +261,15 @@ def check_input_file(path: str | os.PathLike[str], *, what: str = "--log") -> Pa
     return p
 
 
-def read_text(path: str | os.PathLike[str], *, what: str = "file") -> str:
+def read_text(path: str | os.PathLike[str], *, what: str = "file",
+              max_bytes: int = MAX_TEXT_BYTES) -> str:
     """A text file's content as UTF-8 (a byte-order mark is dropped); a binary or
-    undecodable file is a one-line :class:`UsageError`."""
+    undecodable file, or one over ``max_bytes``, is a one-line :class:`UsageError`."""
     p = check_input_file(path, what=what)
+    size = p.stat().st_size
+    if size > max_bytes:
+        raise UsageError(f"{what} {path} is {format_bytes(size)}, more than the "
+                         f"{format_bytes(max_bytes)} such a file can be; is it the right file?")
     data = p.read_bytes()
     if b"\x00" in data:
         raise UsageError(f"{what} {path} is a binary file (it contains NUL bytes), not text")
@@ -263,6 +277,34 @@ def read_text(path: str | os.PathLike[str], *, what: str = "file") -> str:
         return data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         raise UsageError(f"{what} {path} is not UTF-8 text (byte {exc.start})") from None
+
+
+def iter_text_lines(path: str | os.PathLike[str], *, what: str = "file",
+                    max_line: int = MAX_LINE_BYTES) -> Generator[str, None, None]:
+    """The lines of a UTF-8 text file, each with its line ending, read one at a time so that
+    memory stays bounded whatever the file holds (``csv.reader`` takes the iterator).
+
+    A byte-order mark at the start is dropped (spreadsheet programs write one). Refused with
+    one line naming the file and the line (:class:`UsageError`), when it is met: a line
+    longer than ``max_line`` bytes (a 50 MB line, a sparse file with no line break), a NUL
+    byte (a binary file), bytes that are not UTF-8.
+    """
+    p = check_input_file(path, what=what)
+    with p.open("rb") as fh:
+        for number, raw in enumerate(iter(lambda: fh.readline(max_line + 1), b""), start=1):
+            if b"\x00" in raw:  # first: a sparse file is NULs without a line break
+                raise UsageError(f"{what} {path} is a binary file (line {number} holds NUL "
+                                 "bytes), not text")
+            if len(raw) > max_line and not raw.endswith(b"\n"):
+                raise UsageError(f"{what} {path} line {number} is longer than "
+                                 f"{format_bytes(max_line)}; is it the right file?")
+            if number == 1:
+                raw = raw.removeprefix(b"\xef\xbb\xbf")
+            try:
+                yield raw.decode("utf-8")
+            except UnicodeDecodeError as exc:
+                raise UsageError(f"{what} {path} line {number} is not UTF-8 text (byte "
+                                 f"{exc.start} of the line)") from None
 
 
 # ---------------------------------------------------------------------------

@@ -14,6 +14,19 @@ import os
 from engagerl.errors import UsageError
 
 ENV_VAR = "ENGAGERL_MAX_MEMORY"
+MAX_LINE_BYTES = 128 * 1024
+"""The longest line a text input (a log, a tracker's recording) may have. Every line the
+project writes is far shorter (an OpenFace frame of 714 columns is about 6 KiB; a session log
+row with 2000 yaw samples about 20 KiB), so a longer one is a wrong or damaged file, refused
+when it is met instead of read whole (a 50 MB line, a sparse file with no line break)."""
+MAX_TEXT_BYTES = 16 * 2**20
+"""The largest text file read whole (a sweep file, a preset file); logs and recordings are
+read line by line instead."""
+REWARD_LIMIT = 1e6
+"""Rewards a log may hold, as the server takes (``engagerl.serve.app.REWARD_LIMIT``): the
+rules' sums of squared rewards stay finite far beyond this, and no task's reward comes near."""
+YAW_LIMIT = 180.0
+"""Yaw angles are degrees in [-180, 180] (as the server takes them)."""
 _SUFFIX = {"": 1, "B": 1, "K": 2**10, "M": 2**20, "G": 2**30, "T": 2**40}
 
 

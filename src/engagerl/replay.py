@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import io
 import math
 from pathlib import Path
 
@@ -11,7 +10,8 @@ import numpy as np
 
 from engagerl.engine import REPLAY_COLUMNS, AgentOptions, replay_log
 from engagerl.errors import UsageError
-from engagerl.io import read_text, write_csv_atomic
+from engagerl.io import iter_text_lines, write_csv_atomic
+from engagerl.limits import REWARD_LIMIT
 from engagerl.task import TaskConfig
 
 REQUIRED = ("prev_action", "prev_param", "reward")
@@ -20,8 +20,8 @@ REQUIRED = ("prev_action", "prev_param", "reward")
 def read_log(path: str | Path) -> dict[str, np.ndarray]:
     """Columns prev_action, prev_param, reward of a recorded log (row 0: the initial state)."""
     p = Path(path)
-    text = read_text(p, what="log")  # a directory, a binary file, a byte-order mark
-    reader = csv.DictReader(io.StringIO(text, newline=""))
+    # Line by line: a directory, a binary or sparse file, a byte-order mark, a huge line.
+    reader = csv.DictReader(iter_text_lines(p, what="log"))
     header = [h.strip() for h in reader.fieldnames or []]
     reader.fieldnames = header
     missing = [c for c in REQUIRED if c not in header]
@@ -38,6 +38,9 @@ def read_log(path: str | Path) -> dict[str, np.ndarray]:
                                  "number") from None
             if not math.isfinite(x):
                 raise UsageError(f"log {str(p)!r} line {line}: {c} is not finite")
+            if c == "reward" and abs(x) > REWARD_LIMIT:
+                raise UsageError(f"log {str(p)!r} line {line}: reward={row[c]} is outside "
+                                 f"[-{REWARD_LIMIT:,.0f}, {REWARD_LIMIT:,.0f}]")
             cols[c].append(x)
     if not cols["reward"]:
         raise UsageError(f"log {str(p)!r} has no rows")
@@ -53,14 +56,40 @@ def replay_file(model: str, params: dict[str, float], log: str | Path, out: str 
                 ) -> dict[str, float]:
     """Replay `log` through `model`, write the trace CSV to `out`; returns log-likelihoods."""
     rec = read_log(log)
+    lo, hi = (task or TaskConfig()).param_min, (task or TaskConfig()).param_max
+    outside = np.flatnonzero((rec["prev_param"] < lo) | (rec["prev_param"] > hi))
+    if outside.size:
+        i = int(outside[0])
+        bad = float(rec["prev_param"][i])
+        raise UsageError(f"log {str(log)!r} line {i + 2}: prev_param={bad!r} "
+                         f"is outside the task's parameter range [{lo:g}, {hi:g}] (set it with "
+                         "--task param_min=...,param_max=...)")
     tr = replay_log(model, params, rec["prev_action"], rec["prev_param"], rec["reward"],
                     task=task, agent=agent)
     n = rec["reward"].size
+    _check_finite_trace(tr, rec["reward"], log)
     columns: dict[str, np.ndarray] = {"step": np.arange(n)}
     columns.update({c: tr[c] for c in REPLAY_COLUMNS})
     write_csv_atomic(out, columns)
     return {"steps": n - 1, "ll_action": float(np.nansum(tr["ll_action"])),
             "ll_param": float(np.nansum(tr["ll_param"]))}
+
+
+def _check_finite_trace(trace: dict[str, np.ndarray], rewards: np.ndarray, log: str | Path
+                        ) -> None:
+    """Refuse a trace in which the model's numbers overflowed (NaN marks undefined cells,
+    e.g. the first row's log-likelihoods; an infinity is never one): rewards far outside the
+    task's scale make the rules' running sums diverge, and such a trace fits nothing."""
+    first = None
+    for name, col in trace.items():
+        bad = np.flatnonzero(np.isinf(col))
+        if bad.size and (first is None or bad[0] < first[0]):
+            first = (int(bad[0]), name)
+    if first is not None:
+        step, name = first
+        raise UsageError(f"replaying {str(log)!r}, the model's {name} overflows at step {step} "
+                         f"(the log's rewards reach {float(np.max(np.abs(rewards))):g}; the task's "
+                         "are of order 1): rescale the rewards")
 
 
 def ll_optimal_action(model: str, params: dict[str, float], trace: dict[str, np.ndarray], *,

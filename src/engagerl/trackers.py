@@ -21,11 +21,13 @@ Formats (samples in ``docs/examples/``, described in ``docs/robot.md``, "Tracker
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
 import os
-from collections.abc import Mapping, Sequence
+from array import array
+from collections.abc import Generator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -34,12 +36,16 @@ import numpy as np
 
 from engagerl.errors import UsageError
 from engagerl.headpose import EngagementEstimator
+from engagerl.limits import YAW_LIMIT, check_memory
 
 FORMATS = ("auto", "openface", "csv", "jsonl")
 """Tracker file formats :func:`read_tracker` knows ("auto": from the name and header)."""
 OPENFACE_COLUMNS = ("timestamp", "confidence", "success", "pose_Rx", "pose_Ry", "pose_Rz")
 DEFAULT_MIN_CONFIDENCE = 0.8
 """Frames whose tracker confidence is below this are dropped (OpenFace reports 0..1)."""
+TRIAL_BYTES = 1024
+"""Memory one trial takes from cutting to the written row (its boundaries, sample indices,
+:class:`TrialEstimate` and output columns; 0.56 KiB measured), for the size check."""
 
 
 @dataclass(frozen=True)
@@ -86,7 +92,16 @@ def fixed_windows(times: np.ndarray, seconds: float) -> np.ndarray:
     t = np.asarray(times, dtype=np.float64)
     if t.size == 0:
         raise UsageError("the recording has no samples to cut into windows")
-    n = int(math.floor((t[-1] - t[0]) / seconds)) + 1
+    length = float(t[-1]) - float(t[0])
+    span = length / seconds  # Python floats: inf for a tiny window, without a warning
+    if not span < 2**62:
+        raise UsageError(f"--trial-seconds {seconds:g} cuts {length:g} s into more than 2^62 "
+                         "windows; choose longer windows")
+    n = int(math.floor(span)) + 1
+    # By arithmetic, before the boundaries or a trial is made (1e-9 s windows of a minute's
+    # recording would ask for terabytes).
+    check_memory(n * TRIAL_BYTES, f"--trial-seconds {seconds:g}: {n} windows of {length:g} s",
+                 hint="choose longer windows")
     return t[0] + seconds * np.arange(n + 1)
 
 
@@ -155,7 +170,7 @@ def cube_yaws(scene: Mapping[str, Any]) -> Scene:
             raise UsageError(f"scene cube {i} (action {a}) needs exactly one of 'position' "
                              "and 'yaw'")
         if "yaw" in c:
-            yaws[a] = _finite(c["yaw"], f"scene cube {i} yaw")
+            yaws[a] = _yaw(_finite(c["yaw"], f"scene cube {i} yaw"), f"scene cube {i}", "yaw")
         else:
             if head is None:
                 raise UsageError("the scene gives cube positions but no 'head = [x, y, z]' "
@@ -234,7 +249,14 @@ def _number(text: str, where: str, column: str) -> float:
     return x
 
 
-def _finish(path: Path, t: list[float], y: list[float], c: list[float], s: list[bool]
+def _yaw(x: float, where: str, column: str) -> float:
+    if abs(x) > YAW_LIMIT:
+        raise UsageError(f"{where}: {column}={x:g} is not a yaw in degrees "
+                         f"[-{YAW_LIMIT:g}, {YAW_LIMIT:g}]")
+    return x
+
+
+def _finish(path: Path, t: array, y: array, c: array, s: Sequence[bool] | bytearray
             ) -> YawSamples:
     if not t:
         raise UsageError(f"tracker file {str(path)!r} has no samples")
@@ -247,21 +269,20 @@ def _finish(path: Path, t: list[float], y: list[float], c: list[float], s: list[
     return YawSamples(time, np.asarray(y), np.asarray(c), np.asarray(s, dtype=bool))
 
 
-def _open_text(path: Path):
-    if not path.is_file():
-        raise UsageError(f"tracker file {str(path)!r} does not exist")
-    return path.open(newline="", encoding="utf-8", errors="replace")
+def _lines(path: Path) -> Generator[str, None, None]:
+    """The file's lines one at a time (memory bounded by the line limit; a BOM dropped; a
+    binary file, a huge line or bytes that are not UTF-8 refused in one line)."""
+    from engagerl.io import iter_text_lines
+
+    return iter_text_lines(path, what="tracker file")
 
 
 def read_openface(path: str | os.PathLike[str]) -> YawSamples:
     """An OpenFace 2.x FeatureExtraction CSV (column names with or without their leading
     spaces); yaw = pose_Ry in degrees."""
     p = Path(path)
-    t: list[float] = []
-    y: list[float] = []
-    c: list[float] = []
-    s: list[bool] = []
-    with _open_text(p) as fh:
+    t, y, c, s = array("d"), array("d"), array("d"), bytearray()  # 8 bytes a number
+    with contextlib.closing(_lines(p)) as fh:
         reader = csv.reader(fh)
         header = [h.strip() for h in next(reader, [])]
         missing = [h for h in OPENFACE_COLUMNS if h not in header]
@@ -279,7 +300,7 @@ def read_openface(path: str | os.PathLike[str]) -> YawSamples:
             if vals["success"] not in (0.0, 1.0):
                 raise UsageError(f"{where}: success must be 0 or 1")
             t.append(vals["timestamp"])
-            y.append(math.degrees(vals["pose_Ry"]))
+            y.append(_yaw(math.degrees(vals["pose_Ry"]), where, "pose_Ry in degrees"))
             c.append(vals["confidence"])
             s.append(vals["success"] == 1.0)
     return _finish(p, t, y, c, s)
@@ -288,10 +309,8 @@ def read_openface(path: str | os.PathLike[str]) -> YawSamples:
 def read_yaw_csv(path: str | os.PathLike[str]) -> YawSamples:
     """A plain CSV with header ``timestamp,yaw_deg[,confidence]``."""
     p = Path(path)
-    t: list[float] = []
-    y: list[float] = []
-    c: list[float] = []
-    with _open_text(p) as fh:
+    t, y, c = array("d"), array("d"), array("d")
+    with contextlib.closing(_lines(p)) as fh:
         reader = csv.DictReader(fh, skipinitialspace=True)
         header = [h.strip() for h in (reader.fieldnames or [])]
         reader.fieldnames = header
@@ -308,19 +327,17 @@ def read_yaw_csv(path: str | os.PathLike[str]) -> YawSamples:
                 raise UsageError(f"{where}: the row does not have the header's "
                                  f"{len(header)} fields")
             t.append(_number(row["timestamp"], where, "timestamp"))
-            y.append(_number(row["yaw_deg"], where, "yaw_deg"))
+            y.append(_yaw(_number(row["yaw_deg"], where, "yaw_deg"), where, "yaw_deg"))
             c.append(_number(row["confidence"], where, "confidence") if has_conf else 1.0)
-    return _finish(p, t, y, c, [True] * len(t))
+    return _finish(p, t, y, c, bytearray(b"\x01") * len(t))
 
 
 def read_yaw_jsonl(path: str | os.PathLike[str]) -> YawSamples:
     """JSON lines: one object per sample, ``timestamp``, ``yaw_deg``, optional
     ``confidence``."""
     p = Path(path)
-    t: list[float] = []
-    y: list[float] = []
-    c: list[float] = []
-    with _open_text(p) as fh:
+    t, y, c = array("d"), array("d"), array("d")
+    with contextlib.closing(_lines(p)) as fh:
         for line, text in enumerate(fh, start=1):
             if not text.strip():
                 continue
@@ -329,6 +346,9 @@ def read_yaw_jsonl(path: str | os.PathLike[str]) -> YawSamples:
                 obj = json.loads(text)
             except json.JSONDecodeError as exc:
                 raise UsageError(f"{where}: not JSON ({exc.msg})") from None
+            except RecursionError:  # [[[[...]]]]: the parser's recursion limit, not a sample
+                raise UsageError(f"{where}: JSON nested too deeply (a sample is one flat "
+                                 "object)") from None
             if not isinstance(obj, dict):
                 raise UsageError(f"{where}: each line must be a JSON object")
             for key in ("timestamp", "yaw_deg"):
@@ -344,9 +364,9 @@ def read_yaw_jsonl(path: str | os.PathLike[str]) -> YawSamples:
                         raise UsageError(f"{where}: {key} must be a finite number, not {v!r}")
                     vals[key] = float(v)
             t.append(vals["timestamp"])
-            y.append(vals["yaw_deg"])
+            y.append(_yaw(vals["yaw_deg"], where, "yaw_deg"))
             c.append(vals.get("confidence", 1.0))
-    return _finish(p, t, y, c, [True] * len(t))
+    return _finish(p, t, y, c, bytearray(b"\x01") * len(t))
 
 
 def detect_format(path: str | os.PathLike[str]) -> str:
@@ -355,8 +375,8 @@ def detect_format(path: str | os.PathLike[str]) -> str:
     p = Path(path)
     if p.suffix.lower() in (".jsonl", ".ndjson"):
         return "jsonl"
-    with _open_text(p) as fh:
-        first = fh.readline()
+    with contextlib.closing(_lines(p)) as fh:
+        first = next(fh, "")
     if first.lstrip().startswith("{"):
         return "jsonl"
     names = {h.strip() for h in first.split(",")}
@@ -381,11 +401,13 @@ def read_scene(path: str | os.PathLike[str]) -> Scene:
         import tomllib
     except ModuleNotFoundError:  # Python 3.10
         import tomli as tomllib  # type: ignore[no-redef]
+    from engagerl.io import read_text
+
     p = Path(path)
     if not p.is_file():
         raise UsageError(f"scene file {str(p)!r} does not exist")
     try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
+        data = tomllib.loads(read_text(p, what="scene file"))
     except tomllib.TOMLDecodeError as exc:
         raise UsageError(f"scene file {str(p)!r} is not valid TOML: {exc}") from None
     try:

@@ -10,10 +10,14 @@ from pathlib import Path
 import numpy as np
 
 from engagerl.errors import UsageError
+from engagerl.limits import YAW_LIMIT
 
 ESTIMATOR_SETTINGS = ("sigma_n", "hp_k", "hp_width", "hp_noise_correction", "hp_msd_reference",
                       "hp_map", "eta1", "eta2", "e0", "e_min", "e_max", "lam")
 """Task settings that configure the estimator (and the reward computed from it)."""
+LOG_BYTES_PER_BYTE = 12
+"""Memory a session log takes per byte of its text once read as rows of strings (measured:
+about 9), for the size check."""
 OUT_COLUMNS = ("trial", "start", "end", "action", "target_yaw", "n_samples", "n_dropped", "msd",
                "h_hat", "e_hat", "e_hat_low", "e_hat_high", "reward", "logged_reward")
 
@@ -61,8 +65,14 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 def _log_trials(log: str, scene_targets) -> tuple[np.ndarray, list[int], list[float],
                                                    list[float]]:
     """Boundaries (the decision times), each trial's action, target yaw and logged reward."""
+    from engagerl.io import iter_text_lines
+    from engagerl.limits import check_memory
     from engagerl.sessionlog import read_session_log
 
+    size = 0
+    for text in iter_text_lines(log, what="session log"):  # bounded lines before reading whole
+        size += len(text)
+    check_memory(LOG_BYTES_PER_BYTE * size, f"session log {log!r}")
     rows = read_session_log(log)
     if len(rows) < 2:
         raise UsageError(f"session log {log!r} has {len(rows)} row(s); a trial needs two "
@@ -119,14 +129,16 @@ def cmd_estimate(args: argparse.Namespace) -> int:
         if args.scene:
             raise UsageError("--scene goes with --log (without a log, --target-yaw gives the "
                              "one object's yaw)")
-        if not math.isfinite(args.target_yaw):
-            raise UsageError("--target-yaw must be a finite angle in degrees")
+        if not abs(args.target_yaw) <= YAW_LIMIT:
+            raise UsageError(f"--target-yaw {args.target_yaw:g} is not a yaw in degrees "
+                             f"[-{YAW_LIMIT:g}, {YAW_LIMIT:g}]")
     elif args.trial_seconds is not None or args.target_yaw is not None:
         raise UsageError("--trial-seconds and --target-yaw are for a recording without --log; "
                          "with --log the trials are the log's steps")
     min_conf = DEFAULT_MIN_CONFIDENCE if args.min_confidence is None else args.min_confidence
-    if not math.isfinite(min_conf):
-        raise UsageError("--min-confidence must be a finite number")
+    if not 0.0 <= min_conf <= 1.0:
+        raise UsageError(f"--min-confidence {min_conf:g} is outside [0, 1], the range of "
+                         "trackers' confidence (above 1 would drop every frame)")
     if not math.isfinite(args.time_offset):
         raise UsageError("--time-offset must be a finite number of seconds")
     task = TaskConfig().with_overrides(parse_kv(args.task, ESTIMATOR_SETTINGS,

@@ -28,6 +28,9 @@ def cmd_tune(args: argparse.Namespace) -> int:
     models = _agent_list(args.models, tuple(MODELS), "--models") if args.models else list(MODELS)
     if args.workers < 1:
         raise UsageError(f"--workers={args.workers} must be >= 1")
+    from engagerl.rng import check_seed
+
+    check_seed(args.seed, "--seed")
     command = "engagerl tune " + " ".join(shlex.quote(a) for a in sys.argv[2:])
     tune(models, args.out, args.preset_file, command=command.strip(), top=args.top,
          runs=args.runs, seed=args.seed, workers=args.workers, task=args.task,
@@ -42,7 +45,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from engagerl.compare.report import OUTPUT_FILES, write_all
     from engagerl.compare.run import PROTOCOLS, CompareSettings, resolve_agents, run_compare
     from engagerl.io import check_output_dir, check_output_file
+    from engagerl.rng import check_seed
 
+    check_seed(args.seed, "--seed")
     out = check_output_dir(args.out)
     for name in OUTPUT_FILES:
         if out.exists():

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from engagerl.errors import UsageError
-from engagerl.io import atomic_open, check_output_dir, check_output_file
+from engagerl.io import atomic_open, check_output_dir, check_output_file, read_text
 from engagerl.models import DEFAULTS, MODELS, get_model
 
 STAGE2_TOP = 20
@@ -98,14 +98,17 @@ def tune(models: Sequence[str], out_dir: str | Path, preset_file: str | Path, *,
         raise UsageError("--top and --runs must be >= 1")
     out = check_output_dir(out_dir)
     preset_path = Path(preset_file)
-    check_output_file(preset_path, inputs=[])
+    check_output_file(preset_path, inputs=[], what="--preset-file")
     data: dict[str, Any] = {"format": TUNED_FORMAT, "task": task, "models": {}}
     if preset_path.exists():
         try:
-            data = json.loads(preset_path.read_text())
-        except (OSError, ValueError) as exc:
+            data = json.loads(read_text(preset_path, what="--preset-file"))
+        except (ValueError, RecursionError) as exc:
             raise UsageError(f"{preset_path}: not a tuned-preset file ({exc}); choose another "
                              "--preset-file") from None
+        if not isinstance(data, dict) or not isinstance(data.get("models"), dict):
+            raise UsageError(f"{preset_path}: not a tuned-preset file (no \"models\" object); "
+                             "choose another --preset-file")
     for name in models:
         entry = tune_model(name, out / name, top=top, runs=runs, seed=seed, workers=workers,
                            progress=progress, task=task)

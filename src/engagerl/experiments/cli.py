@@ -33,9 +33,12 @@ def _count(text: str) -> int:
 def cmd_reproduce(args: argparse.Namespace) -> int:
     from engagerl.experiments.configs import get_config
     from engagerl.experiments.reproduce import reproduce
+    from engagerl.rng import check_seed
 
     exp = get_config(args.config)
     out = check_output_dir(args.out)
+    if args.seed is not None:
+        check_seed(args.seed, "--seed")
     seeds = None
     if args.seeds is not None:
         from engagerl.experiments.seeds import parse_seeds
@@ -63,9 +66,11 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 def cmd_calibrate(args: argparse.Namespace) -> int:
     from engagerl.experiments import calibration as cal
     from engagerl.experiments.configs import get_config
+    from engagerl.rng import check_seed
 
     base = get_config(args.base)
     check_output_dir(args.out)
+    check_seed(args.seed, "--seed")
     space = cal.SEARCH_SPACE
     if args.reading is not None:
         from engagerl.experiments.readings import get_reading
@@ -117,8 +122,10 @@ def cmd_readings(args: argparse.Namespace) -> int:
         write_readings,
     )
     from engagerl.experiments.seeds import parse_seeds
+    from engagerl.rng import check_seed
 
     out = check_output_dir(args.out)
+    check_seed(args.seed, "--seed")
     readings = (list(READINGS) if args.only is None
                 else [get_reading(n.strip()) for n in args.only.split(",") if n.strip()])
     if not readings:
@@ -179,8 +186,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--base", default="spec-first-try", metavar="NAME",
                    help=f"configuration to start from: {', '.join(CONFIGS)} "
                         "(default spec-first-try)")
-    p.add_argument("--samples", type=_count, default=200,
-                   help="random draws of the person/estimator/protocol settings (default 200)")
+    p.add_argument("--samples", type=_positive, default=200,
+                   help="random draws of the person/estimator/protocol settings, >= 1 (the "
+                        "base configuration is scored besides them; default 200)")
     p.add_argument("--agents", type=_positive, default=8,
                    help="agent parameter draws per sample (default 8)")
     p.add_argument("--runs", type=_positive, default=50,
@@ -215,7 +223,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"comma-separated readings (default all: {', '.join(READING_NAMES)})")
     d = Budget()
     for flag, name, kind, help_ in (
-            ("--samples", "samples", _count, "random person/protocol draws per reading"),
+            ("--samples", "samples", _positive, "random person/protocol draws per reading"),
             ("--agents", "agents", _positive, "agent draws per sample"),
             ("--runs", "runs", _positive, "runs per candidate in the random search"),
             ("--generations", "generations", _count, "refinement generations"),

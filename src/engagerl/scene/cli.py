@@ -102,7 +102,6 @@ def cmd_scene(args: argparse.Namespace) -> int:
     from engagerl.models import parse_kv
     from engagerl.rng import check_seed
 
-    require_extra()
     out = check_output_dir(args.out)
     seed = check_seed(args.seed)
     if args.video_trials is not None and args.video_trials < 1:
@@ -124,6 +123,7 @@ def cmd_scene(args: argparse.Namespace) -> int:
     if args.ideal_head:
         settings = SceneSettings(**{**settings.__dict__, "ideal_head": True})
     if args.tables:
+        require_extra()
         return _tables(args, exp, settings, seed, out)
     if args.runs is not None:
         raise UsageError("--runs applies to --tables only")
@@ -137,9 +137,11 @@ def cmd_scene(args: argparse.Namespace) -> int:
     task = exp.task(mu, sigma_n=sigma_n)
     snapshot = None
     if args.snapshot:
-        from engagerl.io import check_output_file
+        from engagerl.io import check_output_file, check_png_name
 
+        check_png_name(args.snapshot, what="--snapshot")
         snapshot = check_output_file(args.snapshot, what="--snapshot", create_parents=True)
+    require_extra()  # after every check of the arguments, which need no MuJoCo
     session = Session.start(model, exp, task, settings, seed=seed)
     n = session.interaction.steps
     n_video = 0 if not args.video else min(n, args.video_trials or n)

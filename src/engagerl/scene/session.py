@@ -34,6 +34,7 @@ from engagerl.experiments.protocols import (
     step_schedule,
 )
 from engagerl.experiments.settings import HeadposeExperiment
+from engagerl.limits import check_memory
 from engagerl.metrics import PerturbationWindow, perturbation_metrics
 from engagerl.models import get_model
 from engagerl.scene.sim import Interaction, SceneSettings, TrialRecord
@@ -56,6 +57,11 @@ def run_seeds(seed: int, run: int) -> tuple[int, int]:
     return int(agent) >> 1, int(person) >> 1
 
 
+TRIAL_BYTES = 1024
+"""Memory one trial of a session takes (its schedule entries, its row of the session's columns
+as Python floats and as the written arrays: about 0.6 KiB), for the size check."""
+
+
 def protocol_schedule(exp: HeadposeExperiment, protocol: str, *, trials: int | None = None,
                       duration: int | None = None) -> np.ndarray:
     """mu* of each trial for a protocol of the experiment (the reproduction's schedules)."""
@@ -63,6 +69,8 @@ def protocol_schedule(exp: HeadposeExperiment, protocol: str, *, trials: int | N
         raise UsageError(f"unknown protocol {protocol!r}; valid: {', '.join(PROTOCOLS)}")
     if trials is not None and trials < 1:
         raise UsageError("--trials must be >= 1")
+    if trials is not None:  # by arithmetic, before a schedule, a scene or a row is made
+        check_memory(trials * TRIAL_BYTES, f"--trials {trials}", hint="run fewer trials")
     if protocol == "step":
         n = trials or exp.step_period * exp.step_count
         count = max(2, math.ceil(n / exp.step_period))

@@ -103,6 +103,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise UsageError(f"--max-chunks={args.max_chunks} must be >= 0")
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"--workers={args.workers} must be >= 1")
+    if args.scheduler is not None:
+        from engagerl.sweep.executors import scheduler_host_port
+
+        scheduler_host_port(args.scheduler)  # its form, before any work or connection
     out = Path(args.out) if args.out else _default_out(spec.name, args)
 
     if args.dry_run:
@@ -182,7 +186,7 @@ def _dry_run(spec: SweepSpec, out: Path, args: argparse.Namespace) -> int:
 
 
 def cmd_analyze(args: argparse.Namespace) -> int:
-    from engagerl.io import check_output_file
+    from engagerl.io import check_output_file, check_png_name
     from engagerl.sweep.analyze import (
         best_table,
         export_top,
@@ -196,6 +200,8 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         raise UsageError("--y needs --x")
     # Every output is checked before the results are read.
     plot_path = None if args.no_plot else Path(args.plot or Path(args.dir) / "performance.png")
+    if plot_path is not None:
+        check_png_name(plot_path, what="--plot")
     if plot_path is not None and Path(args.dir).is_dir():
         check_output_file(plot_path, what="--plot")
     for flag, path in (("--csv", args.csv), ("--export", args.export)):

@@ -278,13 +278,52 @@ def _print_note(text: str) -> None:
     print(f"engagerl sweep: note: {text}", file=sys.stderr, flush=True)
 
 
+SCHEDULER_SCHEMES = ("tcp", "tls", "ws", "wss")
+"""Address schemes ``--scheduler`` takes (``tcp://`` when none is given)."""
+CONNECT_TIMEOUT = 5.0
+"""seconds to reach the scheduler: an unreachable one is reported after at most this long
+(a closed port at once), not after the minute that distributed's own default waits"""
+
+
+def scheduler_host_port(address: str) -> tuple[str, int]:
+    """(host, port) of a ``--scheduler`` address, ``[tcp://]HOST:PORT`` (IPv6 hosts in
+    brackets); anything else is a one-line :class:`UsageError`, before any connection."""
+    scheme, sep, rest = address.partition("://")
+    if not sep:
+        scheme, rest = "tcp", address
+    host, colon, port_text = rest.rpartition(":")
+    host = host[1:-1] if host.startswith("[") and host.endswith("]") else host
+    example = "e.g. tcp://127.0.0.1:8786"
+    if scheme not in SCHEDULER_SCHEMES:
+        raise UsageError(f"--scheduler {address!r}: unknown scheme {scheme!r}; valid: "
+                         f"{', '.join(SCHEDULER_SCHEMES)} ({example})")
+    if not colon or not host or "/" in rest or not port_text.isdigit() or not (
+            0 < int(port_text) < 65536):
+        raise UsageError(f"--scheduler {address!r} is not a scheduler address; give "
+                         f"{scheme}://HOST:PORT with a port in 1..65535 ({example})")
+    return host, int(port_text)
+
+
 class DaskExecutor:
     """A running Dask distributed scheduler; tasks are keyed by the chunk hash."""
 
     def __init__(self, address: str, *, min_workers: int = 1, timeout: float = 60.0,
-                 threads_per_task: int = 1, quiet: bool = False) -> None:
+                 threads_per_task: int = 1, quiet: bool = False,
+                 connect_timeout: float = CONNECT_TIMEOUT) -> None:
         """``quiet``: silence distributed's own log records (tracebacks of a lost
-        connection) for the rest of the process; failures still end in one line."""
+        connection) for the rest of the process; failures still end in one line.
+        ``connect_timeout`` bounds the wait for the scheduler, ``timeout`` the wait for
+        ``min_workers`` workers to join it."""
+        host, port = scheduler_host_port(address)
+        # A plain TCP connection first: a closed port answers at once and a silent host
+        # within connect_timeout, where distributed's Client would retry for `timeout`.
+        try:
+            socket.create_connection((host, port), timeout=connect_timeout).close()
+        except OSError as exc:
+            reason = (f"no answer in {connect_timeout:g} s" if isinstance(exc, TimeoutError)
+                      else (exc.strerror or str(exc)).lower())
+            raise UsageError(f"cannot reach the Dask scheduler at {address!r} ({reason}); is "
+                             "it running, and is the address right?") from None
         if quiet:
             import logging
 
@@ -298,8 +337,8 @@ class DaskExecutor:
         except ImportError as exc:  # pragma: no cover - dask is a declared extra
             raise ModuleNotFoundError(str(exc), name="distributed") from exc
         try:
-            self.client = Client(address, timeout=timeout)
-        except (OSError, TimeoutError) as exc:
+            self.client = Client(address, timeout=max(2 * connect_timeout, 10.0))
+        except (OSError, TimeoutError, ValueError) as exc:
             raise UsageError(f"cannot reach the Dask scheduler at {address!r}: {exc}") from None
         try:
             self.client.wait_for_workers(min_workers, timeout=timeout)
