@@ -7,6 +7,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from engagerl.envs.checks import RENDER_MODES, check_action, check_render_mode
 from engagerl.envs.tcds import TCDS_FEATURES, feature_space, hybrid_action_space
 from engagerl.errors import UsageError
 from engagerl.headpose import headpose_respond
@@ -26,7 +27,11 @@ class HeadposeEnv(gym.Env[np.ndarray, tuple[int, np.ndarray]]):
     the kernel's ``reward_source='headpose'``.
 
     ## Action Space
-    ``Tuple(Discrete(n_actions), Box(param_min, param_max, (1,)))``, as ``engagerl/TCDS-v0``;
+    ``Tuple(Discrete(n_actions), Box(param_min, param_max, (1,)))``, as ``engagerl/TCDS-v0``:
+    the action index (0-based, as Gymnasium counts; session logs, the server and
+    ``OnlineAgent`` number actions 1..n, index k being their action k + 1) and its parameter,
+    clipped to the box; a non-finite parameter or an index outside ``0..n_actions - 1`` is
+    refused (``ValueError``; :mod:`engagerl.envs.checks`, shared by every environment).
     :class:`engagerl.envs.wrappers.FlatHybridAction` flattens it to ``Box(-1, 1, (2,))``.
 
     ## Observation Space
@@ -45,19 +50,26 @@ class HeadposeEnv(gym.Env[np.ndarray, tuple[int, np.ndarray]]):
     schedule when one is given, else ``blocks * block_length``).
 
     ## Arguments
-    ``HeadposeEnv(task=TaskConfig(reward_source="headpose", ...), snap_to_grid=False)``, or
-    any :class:`engagerl.task.TaskConfig` setting by name (``reward_source`` is set to
-    ``'headpose'``). ``info`` carries ``engagement`` (the true one), ``e_hat``,
-    ``optimal_action`` (0-based) and ``mu_star``.
+    ``gymnasium.make("engagerl/Headpose-v0", task=TaskConfig(reward_source="headpose", ...),
+    snap_to_grid=False, render_mode=None)``, or any :class:`engagerl.task.TaskConfig` setting
+    by name (``reward_source`` is set to ``'headpose'``). ``info`` carries ``engagement`` (the
+    true one), ``e_hat``, ``optimal_action`` (0-based like the action's index; add 1 for the
+    numbering of logs, the server and ``OnlineAgent``) and ``mu_star``.
+
+    ## Rendering
+    ``render_mode=None`` (default) or ``"rgb_array"``: ``render()`` returns a plot of the
+    episode so far, the true engagement and its estimate above, the chosen parameter below
+    (needs matplotlib, extra ``gym``).
 
     ## Version History
     * v0: the head-pose channel of the seed paper.
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 4}
 
     def __init__(self, task: TaskConfig | None = None, snap_to_grid: bool = False,
-                 **settings: Any) -> None:
+                 render_mode: str | None = None, **settings: Any) -> None:
+        self.render_mode = check_render_mode(render_mode, "Headpose-v0")
         base = task or TaskConfig(reward_source="headpose")
         try:
             base = TaskConfig(**{**base.__dict__, **settings, "reward_source": "headpose"})
@@ -74,6 +86,8 @@ class HeadposeEnv(gym.Env[np.ndarray, tuple[int, np.ndarray]]):
         self._t = 0
         self._e = base.e0
         self._e_hat = base.e0
+        self._history: list[tuple[float, int, float]] = []  # (engagement, action, theta)
+        self._estimates: list[float] = []
 
     def _info(self) -> dict[str, Any]:
         k = min(self._t, self._a_star.size - 1)
@@ -91,28 +105,41 @@ class HeadposeEnv(gym.Env[np.ndarray, tuple[int, np.ndarray]]):
         self._t = 0
         self._e = self.task.e0
         self._e_hat = self.task.e0
+        self._history = [(self._e, -1, float("nan"))]
+        self._estimates = [self._e_hat]
         return TCDS_FEATURES.copy(), self._info()
 
     def step(self, action: tuple[int, np.ndarray]
              ) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        a, param = action
-        theta = float(np.asarray(param, dtype=np.float64).reshape(-1)[0])
+        a, theta = check_action(action, self.task)
         task = self.task
-        theta = min(max(theta, task.param_min), task.param_max)
         if self.snap_to_grid:
             theta = task.param_min + task.grid_step * round(
                 (theta - task.param_min) / task.grid_step)
         k = min(self._t, self._a_star.size - 1)
         a_opt, mu_opt = int(self._a_star[k]), float(self._mu_star[k])
         h = reengagement(theta, mu_opt, task.width)
-        e_new = engagement_step(self._e, int(a) == a_opt, h, task.eta1, task.eta2,
+        e_new = engagement_step(self._e, a == a_opt, h, task.eta1, task.eta2,
                                 task.e_min, task.e_max)
-        self._e_hat, r = headpose_respond(self._person, self._tv, int(a), theta, a_opt, mu_opt,
+        self._e_hat, r = headpose_respond(self._person, self._tv, a, theta, a_opt, mu_opt,
                                           self._e_hat, self._e, e_new)
         self._e = e_new
         self._t += 1
+        self._history.append((e_new, a, theta))
+        self._estimates.append(float(self._e_hat))
         truncated = self._t >= self._a_star.size
         return TCDS_FEATURES.copy(), float(r), False, truncated, self._info()
+
+    def render(self) -> np.ndarray | None:
+        """With ``render_mode="rgb_array"``: a plot of the episode so far (engagement and its
+        estimate, the chosen action and parameter against the optimal ones) as RGB."""
+        if self.render_mode is None:
+            return None
+        from engagerl.envs.render import episode_plot
+
+        n = max(self._t, 1)
+        return episode_plot(self._history, self._a_star[:n], self._mu_star[:n], self.task,
+                            estimate=self._estimates)
 
 
 __all__ = ["HeadposeEnv"]

@@ -10,10 +10,11 @@ from engagerl.task import TaskConfig
 
 
 def episode_plot(history: Sequence[tuple[float, int, float]], a_star: np.ndarray,
-                 mu_star: np.ndarray, task: TaskConfig, size: tuple[int, int] = (640, 400)
-                 ) -> np.ndarray:
-    """An (H, W, 3) uint8 image: engagement above, the chosen parameter (coloured by whether
-    the action was the optimal one) and mu* below, against the step."""
+                 mu_star: np.ndarray, task: TaskConfig, size: tuple[int, int] = (640, 400),
+                 estimate: Sequence[float] | None = None) -> np.ndarray:
+    """An (H, W, 3) uint8 image: engagement (and its ``estimate``, when given) above, the
+    chosen parameter (coloured by whether the action was the optimal one) and mu* below,
+    against the step."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -24,7 +25,11 @@ def episode_plot(history: Sequence[tuple[float, int, float]], a_star: np.ndarray
     fig = Figure(figsize=(size[0] / 100, size[1] / 100), dpi=100)
     canvas = FigureCanvasAgg(fig)
     ax1, ax2 = fig.subplots(2, 1, sharex=True)
-    ax1.plot(np.arange(len(e)), e, color="tab:blue", lw=1)
+    ax1.plot(np.arange(len(e)), e, color="tab:blue", lw=1, label="engagement")
+    if estimate is not None:
+        ax1.plot(np.arange(len(estimate)), estimate, color="tab:orange", lw=1,
+                 label="estimate")
+        ax1.legend(loc="upper right", fontsize=7)
     ax1.set_ylim(task.e_min, task.e_max)
     ax1.set_ylabel("engagement")
     if len(acts):

@@ -8,6 +8,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from engagerl.envs.checks import RENDER_MODES, check_action, check_render_mode
 from engagerl.errors import UsageError
 from engagerl.task import TaskConfig, engagement_step, reengagement, reward
 
@@ -40,8 +41,11 @@ class TCDSEnv(gym.Env[np.ndarray, tuple[int, np.ndarray]]):
 
     ## Action Space
     ``Tuple(Discrete(n_actions), Box(param_min, param_max, (1,)))``: the action index
-    (0-based here; 1-based in the paper's figures) and its parameter. With
-    ``snap_to_grid=True`` the parameter is rounded to the original grid (-100:5:100).
+    (0-based here, as Gymnasium counts; 1-based in the paper's figures, session logs, the
+    server and ``OnlineAgent``: index k is their action k + 1) and its parameter, clipped to
+    the box. With ``snap_to_grid=True`` the parameter is rounded to the original grid
+    (-100:5:100). A non-finite parameter, or an index outside ``0..n_actions - 1``, is refused
+    (``ValueError``; the same check in every environment: :mod:`engagerl.envs.checks`).
 
     ## Observation Space
     ``Box(0, 1, (5,))``: the state feature vector of the original, ``[0, 1, 1, 0, 0]``
@@ -63,7 +67,8 @@ class TCDSEnv(gym.Env[np.ndarray, tuple[int, np.ndarray]]):
     ``gymnasium.make("engagerl/TCDS-v0", task=TaskConfig(...), snap_to_grid=False)``; any
     :class:`engagerl.task.TaskConfig` setting may also be passed by name as a keyword
     (``blocks=3``, ``width=5.0``...). ``info`` carries ``engagement``, ``optimal_action``
-    (0-based) and ``mu_star``.
+    (0-based like the action's index, so ``action[0] == info["optimal_action"]`` tests it;
+    add 1 for the numbering of logs, the server and ``OnlineAgent``) and ``mu_star``.
 
     ## Rendering
     ``render_mode=None`` (default) or ``"rgb_array"``: ``render()`` returns a plot of the
@@ -73,14 +78,11 @@ class TCDSEnv(gym.Env[np.ndarray, tuple[int, np.ndarray]]):
     * v0: the task of TCDS 2018 (true engagement as the reward).
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 4}
 
     def __init__(self, task: TaskConfig | None = None, snap_to_grid: bool = False,
                  render_mode: str | None = None, **settings: Any) -> None:
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise UsageError(f"render_mode={render_mode!r}; valid: None, "
-                             f"{', '.join(map(repr, self.metadata['render_modes']))}")
-        self.render_mode = render_mode
+        self.render_mode = check_render_mode(render_mode, "TCDS-v0")
         base = task or TaskConfig()
         if settings:
             try:
@@ -114,27 +116,19 @@ class TCDSEnv(gym.Env[np.ndarray, tuple[int, np.ndarray]]):
 
     def step(self, action: tuple[int, np.ndarray]
              ) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        a, param = action
-        theta = float(np.asarray(param, dtype=np.float64).reshape(-1)[0])
-        if not np.isfinite(theta):
-            raise ValueError(f"the action's parameter is {theta}; it must be a finite number "
-                             f"(it is clipped to [{self.task.param_min}, "
-                             f"{self.task.param_max}])")
-        if not 0 <= int(a) < self.task.n_actions:
-            raise ValueError(f"action {a} outside 0..{self.task.n_actions - 1}")
+        a, theta = check_action(action, self.task)
         task = self.task
-        theta = min(max(theta, task.param_min), task.param_max)
         if self.snap_to_grid:
             theta = task.param_min + task.grid_step * round(
                 (theta - task.param_min) / task.grid_step)
         k = min(self._t, self._a_star.size - 1)
         h = reengagement(theta, float(self._mu_star[k]), task.width)
-        e_new = engagement_step(self._e, int(a) == int(self._a_star[k]), h, task.eta1,
+        e_new = engagement_step(self._e, a == int(self._a_star[k]), h, task.eta1,
                                 task.eta2, task.e_min, task.e_max)
         r = reward(e_new, self._e, task.lam, task.e_min, task.e_max)
         self._e = e_new
         self._t += 1
-        self._history.append((e_new, int(a), theta))
+        self._history.append((e_new, a, theta))
         truncated = self._t >= self._a_star.size
         return TCDS_FEATURES.copy(), float(r), False, truncated, self._info()
 

@@ -9,12 +9,12 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from engagerl.envs.checks import RENDER_MODES, check_action, check_render_mode
+from engagerl.envs.tcds import TCDS_FEATURES, feature_space, hybrid_action_space
 from engagerl.errors import UsageError
 from engagerl.scene.sim import CAMERAS, Interaction, SceneSettings
 from engagerl.task import TaskConfig
 
-TCDS_FEATURES = np.array([0.0, 1.0, 1.0, 0.0, 0.0], dtype=np.float32)
-"""The single state of the task (the features of ``engagerl/TCDS-v0``)."""
 _TASK_NAMES = frozenset(f.name for f in fields(TaskConfig))
 _SCENE_NAMES = frozenset(f.name for f in fields(SceneSettings)) - {"cube_yaws"}
 
@@ -27,15 +27,19 @@ class SceneEnv(gym.Env[np.ndarray, tuple[int, np.ndarray]]):
     toward gaze targets drawn from the head-pose model (docs/model.md, "Head-pose channel"),
     driven by neck servos with a human-like peak angular speed, so the yaw the tracker reads
     lags and is smoothed by physics. The reward comes from the engagement estimated from those
-    yaw samples, as in ``engagerl/HeadPose-v0``; the person's true engagement follows the
+    yaw samples, as in ``engagerl/Headpose-v0``; the person's true engagement follows the
     task's dynamics (docs/model.md, "Task"). See ``docs/scene.md`` and
     :mod:`engagerl.scene.sim` for the gesture, the head and the sensor.
 
     ## Action Space
     ``Tuple(Discrete(n_actions), Box(param_min, param_max, (1,)))``, as the head-pose task:
-    the cube to point at (0-based; at most 6) and the gesture's intensity theta, which sets the
+    the cube to point at (0-based, as Gymnasium counts, at most 6; session logs, ``engagerl
+    scene``'s trials.csv, the server and ``OnlineAgent`` number the cubes 1..n, index k being
+    their action k + 1) and the gesture's intensity theta, clipped to the box, which sets the
     pointing movement's duration (``gesture_slow`` at param_min to ``gesture_fast`` at
-    param_max) and so the arm's peak speed.
+    param_max) and so the arm's peak speed. A non-finite theta or an index outside
+    ``0..n_actions - 1`` is refused (``ValueError``; :mod:`engagerl.envs.checks`, shared by
+    every environment).
 
     ## Observation Space
     ``Box(0, 1, (5,))``: the constant state features ``[0, 1, 1, 0, 0]`` of the task.
@@ -60,14 +64,15 @@ class SceneEnv(gym.Env[np.ndarray, tuple[int, np.ndarray]]):
     also be passed by name (``n_actions=1``, ``sigma_n=2.0``, ``ideal_head=True``,
     ``head_peak_speed=200.0``...). ``render()`` returns the chosen camera's frame after the last
     trial. ``info`` carries ``engagement`` (the true one), ``e_hat``, ``yaw`` (the trial's
-    tracker samples, degrees), ``optimal_action`` (0-based) and ``mu_star``.
+    tracker samples, degrees), ``optimal_action`` (0-based like the action's index; add 1
+    for the numbering of logs, the server and ``OnlineAgent``) and ``mu_star``.
 
     ## Version History
     * v0: the scene of engagerl 0.1 (position-servo head and arm; yaw from the head's joint
       sensor, or from the robot camera's image with ``tracker="camera"``).
     """
 
-    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 1}
+    metadata: dict[str, Any] = {"render_modes": list(RENDER_MODES), "render_fps": 1}
 
     def __init__(self, task: TaskConfig | None = None, scene: SceneSettings | None = None,
                  render_mode: str | None = None, width: int = 320, height: int = 240,
@@ -84,8 +89,7 @@ class SceneEnv(gym.Env[np.ndarray, tuple[int, np.ndarray]]):
             sc = SceneSettings(**{**(scene or SceneSettings()).__dict__, **scene_kw})
         except TypeError as exc:
             raise UsageError(f"bad setting for Scene-v0: {exc}") from None
-        if render_mode not in (None, "rgb_array"):
-            raise UsageError(f"render_mode={render_mode!r}; valid: None, 'rgb_array'")
+        check_render_mode(render_mode, "Scene-v0")
         if camera not in CAMERAS:
             raise UsageError(f"camera={camera!r}; valid: {', '.join(CAMERAS)}")
         self.render_mode = render_mode
@@ -94,11 +98,8 @@ class SceneEnv(gym.Env[np.ndarray, tuple[int, np.ndarray]]):
         self.interaction = Interaction(base, sc, seed=0)
         self.task = self.interaction.task
         self.scene = sc
-        self.action_space: spaces.Tuple = spaces.Tuple((
-            spaces.Discrete(self.task.n_actions),
-            spaces.Box(self.task.param_min, self.task.param_max, shape=(1,), dtype=np.float32),
-        ))
-        self.observation_space = spaces.Box(0.0, 1.0, shape=(5,), dtype=np.float32)
+        self.action_space: spaces.Tuple = hybrid_action_space(self.task)
+        self.observation_space = feature_space()
         self._yaw = np.zeros(0)
 
     def _info(self) -> dict[str, Any]:
@@ -117,9 +118,8 @@ class SceneEnv(gym.Env[np.ndarray, tuple[int, np.ndarray]]):
 
     def step(self, action: tuple[int, np.ndarray]
              ) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        a, param = action
-        theta = float(np.asarray(param, dtype=np.float64).reshape(-1)[0])
-        rec = self.interaction.trial(int(a) + 1, theta)
+        a, theta = check_action(action, self.task)
+        rec = self.interaction.trial(a + 1, theta)  # the interaction counts actions 1..n
         self._yaw = rec.yaw
         truncated = self.interaction.t >= self.interaction.steps
         return TCDS_FEATURES.copy(), float(rec.reward), False, truncated, self._info()
