@@ -130,6 +130,20 @@ def test_compare_quick_end_to_end(tmp_path, capsys):
     assert a == b
 
 
+def test_compare_quick_warns_on_the_terminal_and_in_the_first_line(tmp_path, capsys):
+    argv = ("--agents", "meta,fixed", "--protocols", "tcds", "--runs", "2", "--no-progress")
+    code, text, err = _run(capsys, "compare", "--quick", *argv, "--out", str(tmp_path / "q"))
+    assert code == 0, err
+    assert err.startswith("engagerl compare: warning: a quick comparison (--quick")
+    assert "may differ from, even reverse, the full comparison's" in err
+    first = (tmp_path / "q" / "compare.md").read_text().splitlines()[0]
+    assert first.startswith("> **Warning: a quick comparison") and "reverse" in first
+    assert "quick" in text
+    code, _, err = _run(capsys, "compare", *argv, "--out", str(tmp_path / "full"))
+    assert code == 0 and "warning" not in err
+    assert (tmp_path / "full" / "compare.md").read_text().startswith("# Baselines beside meta")
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--agents", "meta,nope"], "unknown agent"),
     (["--agents", "meta,meta"], "twice"),

@@ -62,10 +62,13 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
     get_config(args.config)
     command = "engagerl compare " + " ".join(shlex.quote(a) for a in sys.argv[2:])
-    cmp = run_compare(settings, progress=not args.no_progress)
+    cmp = run_compare(settings, progress=not args.no_progress,
+                      note=lambda text: print(f"engagerl compare: {text}", file=sys.stderr,
+                                              flush=True))
     paths = write_all(cmp, Path(args.out), command.strip())
     print(f"{len(agents)} agents x {len(protocols)} protocols, {runs} runs each, in "
-          f"{cmp.seconds:.1f} s; written: {', '.join(str(p) for p in paths)}")
+          f"{cmp.seconds:.1f} s{' (quick: see the warning above)' if args.quick else ''}; "
+          f"written: {', '.join(str(p) for p in paths)}")
     return 0
 
 

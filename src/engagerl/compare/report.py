@@ -10,6 +10,7 @@ import numpy as np
 
 from engagerl.compare.run import (
     CSV_COLUMNS,
+    QUICK_WARNING,
     REFERENCE,
     TABLE_METRICS,
     Comparison,
@@ -52,7 +53,8 @@ def write_tables_csv(cmp: Comparison, path: Path) -> None:
 def markdown(cmp: Comparison, command: str) -> str:
     s = cmp.settings
     rows = cmp.rows()
-    lines = ["# Baselines beside meta", "",
+    lines = ([f"> **Warning: {QUICK_WARNING}.**", ""] if s.quick else [])
+    lines += ["# Baselines beside meta", "",
              f"`{command}`: {', '.join(s.protocols)}; {s.runs} runs per kernel agent and "
              f"protocol, seed {s.seed}{' (quick)' if s.quick else ''}; "
              f"{cmp.seconds:.0f} s.", "",

@@ -339,9 +339,17 @@ def resolve_agents(names: Sequence[str] | None) -> tuple[str, ...]:
     return tuple(names)
 
 
+QUICK_WARNING = ("a quick comparison (--quick: 2 TCDS blocks, 3 impulse durations, 3 noise "
+                 "levels, 10 runs): a smoke test whose headline may differ from, even reverse, "
+                 "the full comparison's; run without --quick for figures to quote")
+"""Said on the terminal and in the report's first line: a quick run's ranking is not the full
+one's (the TCDS ranking of meta against the bandits reversed in one such run)."""
+
+
 def run_compare(settings: CompareSettings, *, progress: bool = False,
                 note: Callable[[str], None] | None = None) -> Comparison:
-    """Run every agent on every protocol (the reference `meta` first where it is named)."""
+    """Run every agent on every protocol (the reference `meta` first where it is named);
+    ``note`` is told, once the settings are checked, that a quick run is only a smoke test."""
     if settings.runs < 2:
         raise UsageError(f"--runs={settings.runs}: the intervals need at least 2 runs")
     if settings.deep_runs < 1:
@@ -360,6 +368,8 @@ def run_compare(settings: CompareSettings, *, progress: bool = False,
             raise UsageError(f"no {preset!r} preset for {', '.join(untuned)}; run engagerl "
                              f"tune --task {task} --models {','.join(untuned)} first")
     exp = _experiment(settings)
+    if settings.quick and note is not None:
+        note(f"warning: {QUICK_WARNING}")
     jobs = [(p, a) for p in settings.protocols for a in settings.agents]
     t0 = time.perf_counter()
     results: dict[str, dict[str, AgentResult]] = {p: {} for p in settings.protocols}
