@@ -9,7 +9,8 @@ which the comparison's evaluation seeds do not use) and is scored by its mean en
 all the decisions. ``DIR/tuning.csv`` gets one row per finished setting (rewritten atomically
 after each, so an interrupted tuning loses at most the setting in progress, and the same
 command resumes it); ``DIR/best.json`` names the best setting of each agent, the values the
-``tuned`` preset ships (:data:`engagerl.deep.presets.PRESETS`).
+``tuned`` preset ships (:data:`engagerl.deep.presets.PRESETS`), and the versions of Python,
+the platform and :data:`STACK` it ran with (the scores move with them).
 """
 
 from __future__ import annotations
@@ -38,6 +39,26 @@ GRIDS: dict[str, list[dict[str, Any]]] = {
              for q, x in ((1e-3, 1e-4), (1e-3, 1e-3), (3e-3, 3e-4)) for eps in (0.05, 0.2)],
 }
 """The settings tried per agent (other hyperparameters: the dataclass defaults)."""
+
+STACK = ("engagerl", "numpy", "torch", "stable-baselines3", "gymnasium")
+"""Distributions whose versions a tuning records: a deep agent's learning, and so the best
+setting's score, changes with them (PPO's recorded 1.424 gave 1.088 on another stack)."""
+
+
+def stack_versions() -> dict[str, str]:
+    """The Python, the platform and the versions of :data:`STACK` this process runs with
+    ("not installed" for an absent one), as ``best.json`` records them."""
+    import platform
+    from importlib import metadata
+
+    out = {"python": platform.python_version(), "platform": platform.platform()}
+    for name in STACK:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
 
 COLUMNS = ("agent", "setting", "runs", "steps", "seed", "mean_engagement", "sd_runs",
            "seconds")
@@ -120,7 +141,8 @@ def tune(agents: Sequence[str], *, runs: int, steps: int, seed: int, out: Path,
 
     with atomic_open(out / "best.json") as fh:
         json.dump({"command": " ".join(["python -m engagerl.deep.tune", *sys.argv[1:]]),
-                   "runs": runs, "steps": steps, "seed": seed, "best": best}, fh, indent=2)
+                   "runs": runs, "steps": steps, "seed": seed, "versions": stack_versions(),
+                   "best": best}, fh, indent=2)
         fh.write("\n")
     return best
 
@@ -170,4 +192,4 @@ if __name__ == "__main__":
     raise SystemExit(main())
 
 
-__all__ = ["GRIDS", "best_settings", "main", "tune"]
+__all__ = ["GRIDS", "STACK", "best_settings", "main", "stack_versions", "tune"]
