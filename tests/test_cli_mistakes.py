@@ -5,6 +5,7 @@ argparse's whole usage text."""
 from __future__ import annotations
 
 import csv
+import importlib.util
 import socket
 import subprocess
 import sys
@@ -20,6 +21,7 @@ REPO = Path(__file__).resolve().parents[1]
 EXAMPLES = REPO / "docs" / "examples"
 YAW_CSV = EXAMPLES / "yaw.csv"
 LOG31 = REPO / "tests" / "data" / "tcds2018" / "experiment31.csv"
+HAS_MUJOCO = importlib.util.find_spec("mujoco") is not None
 
 
 def cli(capsys, *argv: str) -> tuple[int, str, str]:
@@ -308,3 +310,42 @@ def test_read_text_refuses_a_huge_file(capsys, tmp_path):
     code, _, err = cli(capsys, "sweep", big, "--dry-run")
     one_line_error(code, err, "1 GiB, more than the 16 MiB")
 
+
+
+# -- found by trying wrong invocations across the subcommands -----------------------------------
+
+@pytest.mark.parametrize("argv,fragment", [
+    (["reproduce", "--seeds", "0-100000000000"], "at most 1000 seeds"),  # a MemoryError
+    (["readings", "--seeds", "0-100000000000"], "at most 1000 seeds"),
+    (["reproduce", "--seeds", "5-1"], "range 5-1 runs backwards"),  # was a generic message
+    (["tune", "--models", "meta", "--top", "1000000000000"],
+     "--top 1000000000000 is more than the 10000 settings of stage 1"),  # ran on
+])
+def test_sizes_found_by_the_hunt(capsys, tmp_path, argv, fragment):
+    t0 = time.perf_counter()
+    code, _, err = cli(capsys, *argv, "--out", tmp_path / "o")
+    assert time.perf_counter() - t0 < 5
+    one_line_error(code, err, fragment)
+
+
+@pytest.mark.skipif(not HAS_MUJOCO, reason="needs the scene extra")
+def test_scene_tables_huge_runs_refused(capsys, tmp_path):
+    t0 = time.perf_counter()
+    code, _, err = cli(capsys, "scene", "--tables", "--runs", "1000000000000", "--out",
+                       tmp_path / "o", "--no-progress")
+    assert time.perf_counter() - t0 < 10
+    one_line_error(code, err, "--tables with --runs 1000000000000 needs")
+
+
+def test_memory_error_is_one_line(capsys, tmp_path, monkeypatch):
+    # A size no check foresaw (calibrate --runs 10^12 asked numpy for 7.28 TiB): one line.
+    from engagerl.experiments import calibration
+
+    def too_big(*args, **kwargs):
+        raise MemoryError("Unable to allocate 7.28 TiB for an array with shape "
+                          "(1000000000000,) and data type float64")
+
+    monkeypatch.setattr(calibration, "calibrate", too_big)
+    code, _, err = cli(capsys, "calibrate", "--no-progress", "--out", tmp_path / "c")
+    one_line_error(code, err, "engagerl calibrate: error: out of memory (Unable to allocate "
+                   "7.28 TiB")

@@ -259,6 +259,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"engagerl {args.command}: error: this command needs the optional package "
               f"{exc.name!r}; install it with: pip install 'engagerl[all]'", file=sys.stderr)
         return 2
+    except MemoryError as exc:
+        # A size no check foresaw: still one line, naming the allocation that failed.
+        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else "an allocation"
+        print(f"engagerl {args.command}: error: out of memory ({detail}); ask for less "
+              "(fewer runs, settings or steps)", file=sys.stderr)
+        return 2
     except BrokenPipeError:
         # The reader went away (`engagerl analyze DIR | head`): stop quietly, as `cat` does.
         with contextlib.suppress(OSError):

@@ -162,8 +162,8 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     if inside == 0:
         raise UsageError(
             f"no tracker sample falls between the first and last decision times of the log "
-            f"(tracker {samples.time[0]:.3f}..{samples.time[-1]:.3f} s, log "
-            f"{bounds[0]:.3f}..{bounds[-1]:.3f} s); put both on one clock with --time-offset")
+            f"(tracker {samples.time[0]:.13g}..{samples.time[-1]:.13g} s, log "
+            f"{bounds[0]:.13g}..{bounds[-1]:.13g} s); put both on one clock with --time-offset")
     trials = estimate_trials(estimator, samples, keep, bounds, targets, sign)
     e_prev = estimator.e0
     rewards = []

@@ -96,6 +96,13 @@ def tune(models: Sequence[str], out_dir: str | Path, preset_file: str | Path, *,
         raise UsageError(f"unknown tuning task {task!r}; valid: {', '.join(TASKS)}")
     if top < 1 or runs < 1:
         raise UsageError("--top and --runs must be >= 1")
+    from engagerl.sweep import load_spec
+
+    for name in models:  # stage 2 re-runs `top` of stage 1's settings: there must be as many
+        n = load_spec(sweep_name(name, task)).n_settings
+        if top > n:
+            raise UsageError(f"--top {top} is more than the {n} settings of stage 1 "
+                             f"({sweep_name(name, task)})")
     out = check_output_dir(out_dir)
     preset_path = Path(preset_file)
     check_output_file(preset_path, inputs=[], what="--preset-file")

@@ -43,17 +43,16 @@ def parse_seeds(text: str) -> list[int]:
     for part in text.split(","):
         part = part.strip()
         a, sep, b = part.partition("-")
-        try:
-            if sep and a:
-                lo, hi = int(a), int(b)
-                if hi < lo:
-                    raise UsageError(f"--seeds {text!r}: range {part} runs backwards")
-                out.extend(range(lo, hi + 1))
-            else:
-                out.append(int(part))
+        try:  # (only the numbers: a UsageError is a ValueError too)
+            lo, hi = (int(a), int(b)) if sep and a else (int(part), int(part))
         except ValueError:
             raise UsageError(f"--seeds {text!r}: expected seeds like 0-9 or 0,3,7 "
                              "(non-negative integers)") from None
+        if hi < lo:
+            raise UsageError(f"--seeds {text!r}: range {part} runs backwards")
+        if len(out) + hi - lo + 1 > MAX_SEEDS:  # before the list is made
+            raise UsageError(f"--seeds {text!r}: at most {MAX_SEEDS} seeds")
+        out.extend(range(lo, hi + 1))
     if not out or min(out) < 0:
         raise UsageError(f"--seeds {text!r}: expected seeds like 0-9 or 0,3,7 "
                          "(non-negative integers)")

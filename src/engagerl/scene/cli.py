@@ -203,6 +203,13 @@ def _tables(args: argparse.Namespace, exp: HeadposeExperiment, settings: SceneSe
     runs = exp.runs if args.runs is None else args.runs
     if runs < 2:
         raise UsageError("--runs must be >= 2 (a confidence interval needs two runs)")
+    from engagerl.limits import check_memory
+    from engagerl.scene.session import TRIAL_BYTES
+
+    # By arithmetic, before any run: every duration's runs, in the scene and the abstract
+    # channel, are kept for the tables.
+    check_memory(2 * runs * len(exp.durations) * exp.trials * TRIAL_BYTES,
+                 f"--tables with --runs {runs}", hint="use fewer runs")
     if args.model is not None or args.sigma_n is not None:
         raise UsageError("--tables uses the configuration's model and noise: drop --model and "
                          "--sigma-n")

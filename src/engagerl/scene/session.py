@@ -215,8 +215,17 @@ def _runs_in_workers(job: Callable[..., Any], args: tuple[Any, ...], runs: int, 
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
                                initializer=worker_init, initargs=(os.getpid(),))
     graceful = False
+    todo = iter(range(runs))
+    pending: dict[Any, int] = {}
+
+    def fill() -> None:  # two runs queued per worker: memory and a stop stay bounded by that
+        for r in todo:
+            pending[pool.submit(job, *args, r)] = r
+            if len(pending) >= 2 * workers:
+                break
+
     try:
-        pending = {pool.submit(job, *args, r): r for r in range(runs)}
+        fill()
         while pending:
             done, _ = wait(pending, return_when=FIRST_COMPLETED)
             for f in sorted(done, key=lambda f: pending[f]):
@@ -227,6 +236,7 @@ def _runs_in_workers(job: Callable[..., Any], args: tuple[Any, ...], runs: int, 
                     raise UsageError(f"a scene worker process died during run {r} (out of "
                                      "memory? killed?); try fewer --workers") from None
                 yield r, res
+            fill()
         graceful = True
     finally:
         stop_pool(pool, graceful=graceful)
