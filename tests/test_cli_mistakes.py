@@ -225,9 +225,8 @@ def test_tracker_yaw_outside_degrees(capsys, tmp_path):
     (["tune", "--seed", "-1"], "--seed=-1 is outside"),
 ])
 def test_counts_and_seeds_checked_before_work(capsys, tmp_path, argv, fragment):
-    out = [] if argv[0] == "tune" else ["--out", tmp_path / "o"]
     t0 = time.perf_counter()
-    code, _, err = cli(capsys, *argv, *out)
+    code, _, err = cli(capsys, *argv, "--out", tmp_path / "o")
     assert time.perf_counter() - t0 < 5
     one_line_error(code, err, fragment)
 
