@@ -4,12 +4,18 @@ its LICENSE)."""
 from __future__ import annotations
 
 import csv
+import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 DATA = Path(__file__).parent / "data" / "tcds2018"
+
+# The commands' compile notices ("engagerl: compiling ...") off in tests, and in the commands
+# they start, whose stderr many tests read line by line: which kernel a test finds compiled
+# depends on the tests before it. tests/test_hardening.py checks the notices themselves.
+os.environ["ENGAGERL_COMPILE_NOTICES"] = "0"
 
 
 def load_log(name: str) -> dict[str, np.ndarray]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import os
 import sys
 from collections.abc import Callable, Iterator
 from typing import TextIO
@@ -87,8 +88,8 @@ def install_compile_notices() -> None:
     """From now on, say on stderr (terminal or not) when one of the project's kernels
     compiles (:func:`compile_listener`): on a fresh install, or after an update, the first
     command that needs a kernel compiles it, and later ones load Numba's cache. Once per
-    process."""
-    if not _notices:
+    process; ``ENGAGERL_COMPILE_NOTICES=0`` in the environment turns the notices off."""
+    if not _notices and os.environ.get("ENGAGERL_COMPILE_NOTICES", "1") != "0":
         import numba.core.event as ev
 
         _notices.append(compile_listener())

@@ -28,6 +28,9 @@ def cmd_tune(args: argparse.Namespace) -> int:
     models = _agent_list(args.models, tuple(MODELS), "--models") if args.models else list(MODELS)
     if args.workers < 1:
         raise UsageError(f"--workers={args.workers} must be >= 1")
+    from engagerl.kernels.rng import check_seed
+
+    check_seed(args.seed, "--seed")
     command = "engagerl tune " + " ".join(shlex.quote(a) for a in sys.argv[2:])
     tune(models, args.out, args.preset_file, command=command.strip(), top=args.top,
          runs=args.runs, seed=args.seed, workers=args.workers, task=args.task,
@@ -42,7 +45,9 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from engagerl.compare.report import OUTPUT_FILES, write_all
     from engagerl.compare.run import PROTOCOLS, CompareSettings, resolve_agents, run_compare
     from engagerl.io import check_output_dir, check_output_file
+    from engagerl.kernels.rng import check_seed
 
+    check_seed(args.seed, "--seed")
     out = check_output_dir(args.out)
     for name in OUTPUT_FILES:
         if out.exists():
@@ -57,10 +62,13 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
     get_config(args.config)
     command = "engagerl compare " + " ".join(shlex.quote(a) for a in sys.argv[2:])
-    cmp = run_compare(settings, progress=not args.no_progress)
+    cmp = run_compare(settings, progress=not args.no_progress,
+                      note=lambda text: print(f"engagerl compare: {text}", file=sys.stderr,
+                                              flush=True))
     paths = write_all(cmp, Path(args.out), command.strip())
     print(f"{len(agents)} agents x {len(protocols)} protocols, {runs} runs each, in "
-          f"{cmp.seconds:.1f} s; written: {', '.join(str(p) for p in paths)}")
+          f"{cmp.seconds:.1f} s{' (quick: see the warning above)' if args.quick else ''}; "
+          f"written: {', '.join(str(p) for p in paths)}")
     return 0
 
 

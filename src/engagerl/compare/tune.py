@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from engagerl.errors import UsageError
-from engagerl.io import atomic_open, check_output_dir, check_output_file
+from engagerl.io import atomic_open, check_output_dir, check_output_file, read_text
 from engagerl.models import DEFAULTS, MODELS, get_model
 
 STAGE2_TOP = 20
@@ -96,16 +96,26 @@ def tune(models: Sequence[str], out_dir: str | Path, preset_file: str | Path, *,
         raise UsageError(f"unknown tuning task {task!r}; valid: {', '.join(TASKS)}")
     if top < 1 or runs < 1:
         raise UsageError("--top and --runs must be >= 1")
+    from engagerl.sweep import load_spec
+
+    for name in models:  # stage 2 re-runs `top` of stage 1's settings: there must be as many
+        n = load_spec(sweep_name(name, task)).n_settings
+        if top > n:
+            raise UsageError(f"--top {top} is more than the {n} settings of stage 1 "
+                             f"({sweep_name(name, task)})")
     out = check_output_dir(out_dir)
     preset_path = Path(preset_file)
-    check_output_file(preset_path, inputs=[])
+    check_output_file(preset_path, inputs=[], what="--preset-file")
     data: dict[str, Any] = {"format": TUNED_FORMAT, "task": task, "models": {}}
     if preset_path.exists():
         try:
-            data = json.loads(preset_path.read_text())
-        except (OSError, ValueError) as exc:
+            data = json.loads(read_text(preset_path, what="--preset-file"))
+        except (ValueError, RecursionError) as exc:
             raise UsageError(f"{preset_path}: not a tuned-preset file ({exc}); choose another "
                              "--preset-file") from None
+        if not isinstance(data, dict) or not isinstance(data.get("models"), dict):
+            raise UsageError(f"{preset_path}: not a tuned-preset file (no \"models\" object); "
+                             "choose another --preset-file")
     for name in models:
         entry = tune_model(name, out / name, top=top, runs=runs, seed=seed, workers=workers,
                            progress=progress, task=task)
