@@ -82,3 +82,23 @@ def test_warm_up_compiles_both_paths(monkeypatch):
     calls = _spy(monkeypatch)
     engine.warm_up("meta")
     assert seen == ["scalar"] and calls == [engine.SCALAR_BELOW]
+
+
+def test_cold_rule_covers_the_kalman_models(monkeypatch):
+    from engagerl.kernels.lockstep import ktd as lockstep_ktd
+
+    monkeypatch.setattr(engine, "kernel_ready", lambda *a, **k: False)
+    monkeypatch.setattr(engine, "_cold_steps", [0])
+    calls: list[int] = []
+    real = lockstep_ktd.simulate_lockstep_ktd
+
+    def spy(params, *args):
+        calls.append(params.shape[0])
+        return real(params, *args)
+
+    monkeypatch.setattr(lockstep_ktd, "simulate_lockstep_ktd", spy)
+    cold = simulate("kalman-ql", {}, runs=12, seed=2, task=SHORT)
+    assert calls == [] and engine._cold_steps[0] == 12 * SHORT.steps
+    warm = simulate("kalman-ql", {}, runs=12, seed=2, task=SHORT, backend="lockstep")
+    assert calls == [12]
+    np.testing.assert_array_equal(cold.mean_engagement, warm.mean_engagement)

@@ -67,14 +67,14 @@ models and the baselines stay on the lockstep path, which is faster for them at 
 size."""
 
 COLD_SCALAR_STEPS = 200_000_000
-"""Under ``auto``, while the softmax models' lockstep kernel is not compiled (in this
-process or in Numba's on-disk cache), their batches take the scalar path, in float64, until
-this many
-agent-steps have run there in the process: the lockstep block loop takes about 140 s to
-compile on the 2-core machine and the scalar loop about 40 s (``benchmarks/cold_start.py``),
-and the scalar path runs about 1.3e7 agent-steps/s against the lockstep path's 4e7, so
-below about 2e9 agent-steps the scalar path finishes first. The two give the same bits,
-so the choice never changes a result; :func:`warm_up` compiles every path of a model."""
+"""Under ``auto``, while the lockstep kernel of the softmax or the Kalman models is not
+compiled (in this process or in Numba's on-disk cache), their batches take the scalar path,
+in float64, until this many agent-steps have run there in the process: on the 2-core
+machine the softmax block loop takes about 140 s to compile, the Kalman one about 110 s and
+the scalar loop about 40 s (``benchmarks/cold_start.py``), and the scalar path runs `meta`
+at about 1.3e7 agent-steps/s against the lockstep path's 4e7, so below about 2e9
+agent-steps the scalar path finishes first. The paths give the same bits, so the choice
+never changes a result; :func:`warm_up` compiles every path of a model."""
 
 _cold_steps = [0]  # agent-steps sent to the scalar path because a lockstep kernel was cold
 
@@ -310,8 +310,10 @@ def simulate(
     # is a small batch whose lockstep kernel would first have to compile (COLD_SCALAR_STEPS).
     small_to_scalar = (asked == "auto" and batch is lockstep_softmax.simulate_lockstep
                        and precision == "float64")
-    if (small_to_scalar and _cold_steps[0] + runs * T <= COLD_SCALAR_STEPS
-            and not kernel_ready(lockstep_softmax._block_loop)):
+    cold = {lockstep_softmax.simulate_lockstep: lockstep_softmax._block_loop,
+            lockstep_ktd.simulate_lockstep_ktd: lockstep_ktd.simulate_lockstep_ktd}.get(batch)
+    if (asked == "auto" and precision == "float64" and cold is not None
+            and _cold_steps[0] + runs * T <= COLD_SCALAR_STEPS and not kernel_ready(cold)):
         _cold_steps[0] += runs * T
         batch = None
     for lo in range(0, runs, width):

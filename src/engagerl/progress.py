@@ -39,10 +39,12 @@ COMPILE_SECONDS = {
     "engagerl.kernels.scalar.run_agent": 40,
     "engagerl.kernels.scalar.drive_task": 10,
     "engagerl.kernels.lockstep.softmax._block_loop": 140,
+    "engagerl.kernels.lockstep.ktd.simulate_lockstep_ktd": 110,
 }
 """About how long each kernel takes to compile on the project's 2-core machine, measured by
 ``python benchmarks/cold_start.py`` (the scalar loop 37-45 s, the softmax block loop
-137 s, on a shared machine); a kernel not listed is said to take "up to a few minutes"."""
+137 s, the Kalman one 114 s, with the machine shared); a kernel not listed is said to
+take "up to a few minutes"."""
 
 _notices: list[object] = []
 
