@@ -201,12 +201,14 @@ def test_other_version_format_model_and_shape_are_refused(tmp_path):
     assert "format" in _refused(path)
     write(st)
     assert "holds model 'hybrid', not 'meta'" in _refused(path, model="meta")
-    write({**st, "config": {**st["config"], "n_actions": 5}})
+    write({**st, "spec": {**st["spec"], "n_actions": 5}})
     assert "shape" in _refused(path)
-    write({**st, "config": {**st["config"], "n_features": 4}})
+    write({**st, "spec": {**st["spec"], "n_features": 4}})
     assert "shape" in _refused(path)
-    write({**st, "model": "no-such-model"})
+    write({**st, "spec": {**st["spec"], "model": "no-such-model"}})
     assert "unknown model" in _refused(path)
+    write({**st, "spec": {**st["spec"], "n_action": 5}})
+    assert "unknown agent setting(s) 'n_action'; valid: model, params" in _refused(path)
     lr = dict(st["learners"])
     lr["vec"] = lr["vec"][:-1]
     write({**st, "learners": lr})
@@ -234,3 +236,48 @@ def test_any_agent_round_trips_through_json_and_continues_identically(model, see
     for r in rewards[k:]:
         assert b.learn(r) == a.learn(r)
     assert _state_text(b) == _state_text(a)
+
+
+# -- format versions -----------------------------------------------------------------------
+V1 = Path(__file__).parent / "data" / "agent_state_v1"
+"""Version-1 state files and the decisions after them (action, param, beta, sigma), written by
+the code before AgentSpec (the commit before version 2; the script is in this directory's
+README) with the driver above: k = 23 steps saved, steps 23..39 recorded."""
+
+
+@pytest.mark.parametrize("name", ["meta-trend", "kalman-ql-3-features"])
+def test_version_1_files_still_load_and_continue_bit_exactly(tmp_path, name):
+    v1 = json.loads((V1 / f"{name}.json").read_text())
+    assert v1["version"] == 1 and "config" in v1 and "spec" not in v1
+    agent = OnlineAgent.load(V1 / f"{name}.json")
+    n_f = v1["config"]["n_features"]
+    assert agent.spec.n_features == n_f and agent.spec.model == v1["model"]
+    assert agent.spec.sigma2q_init == v1["config"]["sigma2q_init"]
+    assert agent.params == v1["params"]
+    # saved again it is a version-2 file, and that continues the same
+    again = OnlineAgent.load(agent.save(tmp_path / "v2.json"))
+    assert json.loads((tmp_path / "v2.json").read_text())["version"] == STATE_VERSION == 2
+    want = json.loads((V1 / f"{name}.trace.json").read_text())
+    assert run_steps(agent, 23, 40, n_f) == want
+    assert run_steps(again, 23, 40, n_f) == want
+
+
+def test_version_2_carries_the_spec_and_reads_back_the_same_agent():
+    a = OnlineAgent("hybrid", {"bonus": 4.0}, preset="tcds-best", seed=3, n_features=2,
+                    sigma2q_init=0.5, param_min=-20.0, param_max=20.0, grid_step=2.5)
+    st = a.state()
+    assert st["spec"] == a.spec.to_dict()
+    assert st["spec"]["preset"] == "tcds-best" and st["spec"]["params"] == {"bonus": 4.0}
+    assert "config" not in st and "model" not in st
+    b = OnlineAgent.from_state(st)
+    assert b.spec == a.spec and b.params == a.params
+
+
+def test_saved_parameter_values_win_over_a_preset_that_reads_otherwise():
+    a = OnlineAgent("meta", preset="tcds-best", seed=4)
+    a.act()
+    st = json.loads(json.dumps(a.state()))
+    st["params"]["gamma"] = a.params["gamma"] / 2  # as if the preset's file had changed since
+    b = OnlineAgent.from_state(st)
+    assert b.params == st["params"]
+    assert b.spec.params["gamma"] == st["params"]["gamma"]

@@ -18,6 +18,7 @@ for bit). The file format is described in ``docs/robot.md`` ("State files").
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -28,24 +29,23 @@ from typing import Any
 
 import numpy as np
 
-from engagerl.engine import (
-    SIGMA2Q_INIT,
-    TCDS_FEATURES,
-    AgentOptions,
-    option_vector,
-    sparse_features,
-)
+from engagerl.engine import TCDS_FEATURES, option_vector, sparse_features
 from engagerl.errors import UsageError
 from engagerl.io import atomic_open, fsync_dir  # noqa: F401  (fsync_dir: for callers)
 from engagerl.kernels import layout, scalar
-from engagerl.kernels.rng import GOLDEN, check_seed, new_state
-from engagerl.models import check_params, get_model, param_matrix, preset_params, to_float
-from engagerl.task import TaskConfig
+from engagerl.kernels.rng import GOLDEN, new_state
+from engagerl.models import check_params, get_model, param_matrix, to_float
+from engagerl.spec import AgentSpec
+
+__all__ = ["AgentSpec", "Decision", "OnlineAgent"]
 
 STATE_FORMAT = "engagerl-agent-state"
 """The ``format`` name of a state file (and of :meth:`OnlineAgent.state`)."""
-STATE_VERSION = 1
-"""The state layout this code writes and reads; any other version is refused."""
+STATE_VERSION = 2
+"""The state layout this code writes: version 2 carries the agent's :class:`AgentSpec`
+(``spec``); version 1 (``model`` and ``config``) is still read; any other is refused."""
+READ_VERSIONS = (1, 2)
+_SPEC = AgentSpec()  # the defaults of OnlineAgent's keywords: the spec's, defined once
 # Names of the learned scalars, in the order of the kernel's array (its C_* constants), so a
 # scalar added to the kernel is saved without listing it here (an index without a constant,
 # should there be one, is named sc<i>; of two constants for one index, the first by name).
@@ -73,41 +73,52 @@ class Decision:
 
 
 class OnlineAgent:
-    """One agent of a given model, stepped by the caller (a robot, a simulator, a Gym loop)."""
+    """One agent of a given model, stepped by the caller (a robot, a simulator, a Gym loop).
 
-    def __init__(self, model: str = "meta", params: Mapping[str, float] | None = None, *,
-                 preset: str = "default", seed: int = 0, n_actions: int = 6,
-                 n_features: int | None = None, sampling: str = "grid",
-                 param_min: float = -100.0, param_max: float = 100.0, grid_step: float = 5.0,
-                 cacla: bool = False, sigma2q_init: float = SIGMA2Q_INIT,
-                 sigma_trend: bool = False) -> None:
-        self.model = get_model(model)
-        full = preset_params(self.model.name, preset)
-        for k, v in (params or {}).items():
-            if k not in full:
-                raise UsageError(f"unknown parameter {k!r}; valid: {', '.join(full)}")
-            full[k] = to_float(k, v)
-        check_params({k: full[k] for k in params or {}}, self.model)  # names the model uses
-        check_params(full)
-        self.params = full
-        self.task = TaskConfig(n_actions=n_actions, schedule=((1, 0.0),), sampling=sampling,
-                               param_min=param_min, param_max=param_max, grid_step=grid_step,
-                               cube_yaws=(0.0,) * max(n_actions, 6))
-        self.n_features = len(TCDS_FEATURES) if n_features is None else int(n_features)
-        if self.n_features < 1:
-            raise UsageError("n_features must be >= 1")
-        self._default_features = (TCDS_FEATURES if n_features is None
+    Built from an :class:`~engagerl.spec.AgentSpec` (``OnlineAgent(spec)``), or from the
+    spec's fields as keywords (``OnlineAgent("meta", {"gamma": 0.9}, seed=1)``: the same
+    names, the same defaults, which are the spec's). :attr:`spec` is the configuration;
+    what the agent learns is apart from it (:meth:`state`)."""
+
+    def __init__(self, model: str | AgentSpec = _SPEC.model,
+                 params: Mapping[str, float] | None = None, *,
+                 preset: str = _SPEC.preset, seed: int = _SPEC.seed,
+                 n_actions: int = _SPEC.n_actions, n_features: int | None = _SPEC.n_features,
+                 sampling: str = _SPEC.sampling, param_min: float = _SPEC.param_min,
+                 param_max: float = _SPEC.param_max, grid_step: float = _SPEC.grid_step,
+                 cacla: bool = _SPEC.cacla, sigma2q_init: float = _SPEC.sigma2q_init,
+                 sigma_trend: bool = _SPEC.sigma_trend) -> None:
+        if isinstance(model, AgentSpec):
+            given = AgentSpec(params=params or {}, preset=preset, seed=seed,
+                              n_actions=n_actions, n_features=n_features, sampling=sampling,
+                              param_min=param_min, param_max=param_max, grid_step=grid_step,
+                              cacla=cacla, sigma2q_init=sigma2q_init,
+                              sigma_trend=sigma_trend)
+            if given != _SPEC:
+                raise UsageError("give an AgentSpec alone, or the model and its options as "
+                                 "keywords, not both")
+            spec = model
+        else:
+            spec = AgentSpec(model, params or {}, preset=preset, seed=seed,
+                             n_actions=n_actions, n_features=n_features, sampling=sampling,
+                             param_min=param_min, param_max=param_max, grid_step=grid_step,
+                             cacla=cacla, sigma2q_init=sigma2q_init, sigma_trend=sigma_trend)
+        self.spec = spec
+        """the configuration the agent was built from"""
+        self.model = get_model(spec.model)
+        self.params = spec.full_params()
+        self.task = spec.task()
+        self.n_features = len(TCDS_FEATURES) if spec.n_features is None else spec.n_features
+        self._default_features = (TCDS_FEATURES if spec.n_features is None
                                   else (1.0,) * self.n_features)
         # The kernel only reads a state's features: one sparse form serves every default step.
         self._default_sparse = sparse_features(self._default_features)
-        self.seed = check_seed(seed)
-        self.sigma2q_init = float(sigma2q_init)
-        self.cacla = bool(cacla)
-        self.sigma_trend = bool(sigma_trend)
-        self._n_features_arg = None if n_features is None else self.n_features
-        self._opts = option_vector(self.model, self.task,
-                                   AgentOptions(cacla=cacla, sigma_trend=sigma_trend))
-        self._p = param_matrix(full, 1)[0]
+        self.seed = spec.seed
+        self.sigma2q_init = spec.sigma2q_init
+        self.cacla = spec.cacla
+        self.sigma_trend = spec.sigma_trend
+        self._opts = option_vector(self.model, self.task, spec.options())
+        self._p = param_matrix(self.params, 1)[0]
         self._tv = self.task.vector()
         self._sched = self.task.schedule_arrays()
         self._no_trace = np.empty((layout.N_TRACE, 0, 0))
@@ -271,20 +282,8 @@ class OnlineAgent:
         return {
             "format": STATE_FORMAT,
             "version": STATE_VERSION,
-            "model": self.model.name,
+            "spec": self.spec.to_dict(),
             "params": {k: _enc(v) for k, v in self.params.items()},
-            "config": {
-                "seed": int(self.seed),
-                "n_actions": int(self.task.n_actions),
-                "n_features": self._n_features_arg,
-                "sampling": self.task.sampling,
-                "param_min": _enc(self.task.param_min),
-                "param_max": _enc(self.task.param_max),
-                "grid_step": _enc(self.task.grid_step),
-                "cacla": self.cacla,
-                "sigma2q_init": _enc(self.sigma2q_init),
-                "sigma_trend": self.sigma_trend,
-            },
             "step": int(self.steps),
             "decision": (None if self.decision is None else
                          {"action": self.decision.action, "param": _enc(self.decision.param)}),
@@ -306,9 +305,10 @@ class OnlineAgent:
         if not isinstance(state, Mapping) or state.get("format") != STATE_FORMAT:
             raise UsageError(f"not an engagerl agent state (its 'format' must be "
                              f"{STATE_FORMAT!r})")
-        if state.get("version") != STATE_VERSION:
+        if state.get("version") not in READ_VERSIONS:
             raise UsageError(f"agent state version {state.get('version')!r} is not readable by "
-                             f"this engagerl, which reads version {STATE_VERSION}")
+                             f"this engagerl, which reads versions "
+                             f"{', '.join(map(str, READ_VERSIONS))}")
         try:
             return cls._from_state(state)
         except UsageError:
@@ -320,20 +320,22 @@ class OnlineAgent:
 
     @classmethod
     def _from_state(cls, state: Mapping[str, Any]) -> OnlineAgent:
-        cfg = state["config"]
         params = {k: _dec(v) for k, v in state["params"].items()}
-        model = get_model(state["model"])
         check_params(params)
-        # The constructor takes only the parameters the model reads (a preset may give the
-        # others values too); the saved dict is put back whole below.
-        agent = cls(model.name, {k: v for k, v in params.items() if k in model.uses},
-                    seed=int(cfg["seed"]),
-                    n_actions=int(cfg["n_actions"]),
-                    n_features=None if cfg["n_features"] is None else int(cfg["n_features"]),
-                    sampling=str(cfg["sampling"]), param_min=_dec(cfg["param_min"]),
-                    param_max=_dec(cfg["param_max"]), grid_step=_dec(cfg["grid_step"]),
-                    cacla=_flag(cfg["cacla"]), sigma2q_init=_dec(cfg["sigma2q_init"]),
-                    sigma_trend=_flag(cfg["sigma_trend"]))
+        if state["version"] == 1:
+            spec = _spec_v1(state, params)
+        else:
+            d = state["spec"]
+            if not isinstance(d, Mapping):
+                raise TypeError(f"'spec' must be an object, not {d!r}")
+            spec = AgentSpec.from_dict(d)
+            # The saved values are the ones the agent learned with; should the preset read
+            # otherwise in this engagerl, they are the spec's values (bit-exact continuation).
+            uses = get_model(spec.model).uses
+            used = {k: v for k, v in params.items() if k in uses}
+            if {k: spec.full_params()[k] for k in used} != used:
+                spec = dataclasses.replace(spec, params=used)
+        agent = cls(spec)
         if set(params) != set(agent.params):
             raise UsageError(f"agent state's parameters must be {', '.join(agent.params)}")
         agent.params = params
@@ -423,6 +425,20 @@ class OnlineAgent:
 
 
 _NONFINITE = {"nan": math.nan, "inf": math.inf, "-inf": -math.inf}
+
+
+def _spec_v1(state: Mapping[str, Any], params: Mapping[str, float]) -> AgentSpec:
+    """The spec of a version-1 state (``model``, the full ``params``, ``config``): the
+    parameters the model reads over the default preset (the saved dict is put back whole)."""
+    cfg = state["config"]
+    model = get_model(state["model"])
+    return AgentSpec(model.name, {k: v for k, v in params.items() if k in model.uses},
+                     seed=int(cfg["seed"]), n_actions=int(cfg["n_actions"]),
+                     n_features=None if cfg["n_features"] is None else int(cfg["n_features"]),
+                     sampling=str(cfg["sampling"]), param_min=_dec(cfg["param_min"]),
+                     param_max=_dec(cfg["param_max"]), grid_step=_dec(cfg["grid_step"]),
+                     cacla=_flag(cfg["cacla"]), sigma2q_init=_dec(cfg["sigma2q_init"]),
+                     sigma_trend=_flag(cfg["sigma_trend"]))
 
 
 def _enc(x: float) -> float | str:

@@ -17,7 +17,8 @@ import numpy as np
 
 from engagerl.engine import AgentOptions
 from engagerl.errors import UsageError
-from engagerl.models import DEFAULTS, check_params, get_model
+from engagerl.models import DEFAULTS, S_META1, S_META2, check_params, get_model
+from engagerl.spec import AgentSpec
 from engagerl.task import TaskConfig
 
 DEFAULT_NOISE_LEVELS: tuple[float, ...] = (0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0, 4.5, 5.0)
@@ -138,6 +139,18 @@ class HeadposeExperiment:
     def agent_options(self) -> AgentOptions:
         """Options of the learners (not per-run parameters) the experiment's runs use."""
         return AgentOptions(sigma_trend=self.meta_sigma == "eq8")
+
+    def agent_spec(self, task: TaskConfig | None = None, *, model: str | None = None,
+                   seed: int = 0) -> AgentSpec:
+        """The experiment's online agent (:class:`~engagerl.agent.OnlineAgent`'s spec) for
+        ``task``'s action space (None: the spec's default one): the parameters of
+        :meth:`params` that the model (default: the experiment's) reads, and the sigma rule
+        of ``meta_sigma`` for the models whose sigma comes from the meta-learning."""
+        m = get_model(self.model if model is None else model)
+        spec = AgentSpec(m.name, {k: v for k, v in self.params().items() if k in m.uses},
+                         seed=seed, sigma_trend=(self.meta_sigma == "eq8"
+                                                 and m.sigma_rule in (S_META1, S_META2)))
+        return spec if task is None else spec.with_task(task)
 
     def params(self) -> dict[str, float]:
         p = dict(DEFAULTS)

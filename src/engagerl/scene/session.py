@@ -35,12 +35,10 @@ from engagerl.experiments.protocols import (
 )
 from engagerl.experiments.settings import HeadposeExperiment
 from engagerl.metrics import PerturbationWindow, perturbation_metrics
-from engagerl.models import get_model
 from engagerl.scene.sim import Interaction, SceneSettings, TrialRecord
 from engagerl.task import TaskConfig
 
 PROTOCOLS = ("step", "impulse", "noise")
-META_SIGMA_MODELS = ("meta", "meta-2")
 
 TRIAL_COLUMNS = ("trial", "prev_action", "prev_param", "reward", "engagement", "e_hat",
                  "a_star", "mu_star", "msd", "h_hat", "beta", "sigma", "action", "param")
@@ -81,16 +79,12 @@ def protocol_schedule(exp: HeadposeExperiment, protocol: str, *, trials: int | N
 
 def agent_params(model: str, exp: HeadposeExperiment) -> dict[str, float]:
     """The experiment's parameters that the model reads."""
-    uses = get_model(model).uses
-    return {k: v for k, v in exp.params().items() if k in uses}
+    return dict(exp.agent_spec(model=model).params)
 
 
 def make_agent(model: str, exp: HeadposeExperiment, task: TaskConfig, seed: int) -> OnlineAgent:
     """The experiment's agent (its parameters and sigma rule) for the task's action space."""
-    return OnlineAgent(model, agent_params(model, exp), seed=seed, n_actions=task.n_actions,
-                       sampling=task.sampling, param_min=task.param_min,
-                       param_max=task.param_max, grid_step=task.grid_step,
-                       sigma_trend=exp.meta_sigma == "eq8" and model in META_SIGMA_MODELS)
+    return OnlineAgent(exp.agent_spec(task, model=model, seed=seed))
 
 
 @dataclass
