@@ -22,9 +22,7 @@ STEPS = 5
 def make_session(state: Path) -> Path:
     """A session of STEPS learned steps with head-pose settings; its directory."""
     with SessionStore(state) as store:
-        cfg = resolve_config(model="meta", preset="tcds-best", params=None, experiment=None,
-                             seed=3, n_actions=None, sampling=None, cacla=False,
-                             sigma_trend=None, headpose=None)
+        cfg = resolve_config({"model": "meta", "preset": "tcds-best", "seed": 3})
         s = store.create(cfg)
         with s.lock:
             for k in range(STEPS):

@@ -10,10 +10,11 @@ from pathlib import Path
 import numpy as np
 
 from engagerl.errors import UsageError
+from engagerl.headpose import TASK_SETTINGS
 
-ESTIMATOR_SETTINGS = ("sigma_n", "hp_k", "hp_width", "hp_noise_correction", "hp_msd_reference",
-                      "hp_map", "eta1", "eta2", "e0", "e_min", "e_max", "lam")
-"""Task settings that configure the estimator (and the reward computed from it)."""
+ESTIMATOR_SETTINGS = tuple(TASK_SETTINGS.values())
+"""Task settings that configure the estimator (and the reward computed from it): the fields of
+:class:`~engagerl.headpose.estimator.HeadposeConfig` by their task-setting names."""
 OUT_COLUMNS = ("trial", "start", "end", "action", "target_yaw", "n_samples", "n_dropped", "msd",
                "h_hat", "e_hat", "e_hat_low", "e_hat_high", "reward", "logged_reward")
 
@@ -94,7 +95,7 @@ def _log_trials(log: str, scene_targets) -> tuple[np.ndarray, list[int], list[fl
 
 
 def cmd_estimate(args: argparse.Namespace) -> int:
-    from engagerl.headpose.estimator import EngagementEstimator
+    from engagerl.headpose.estimator import EngagementEstimator, HeadposeConfig
     from engagerl.headpose.trackers import (
         DEFAULT_MIN_CONFIDENCE,
         CubeLayout,
@@ -131,7 +132,8 @@ def cmd_estimate(args: argparse.Namespace) -> int:
         raise UsageError("--time-offset must be a finite number of seconds")
     task = TaskConfig().with_overrides(parse_kv(args.task, ESTIMATOR_SETTINGS,
                                                 "estimator setting"))
-    estimator = dataclasses.replace(EngagementEstimator.from_task(task), confidence=args.level)
+    config = HeadposeConfig.from_task(task, confidence=args.level)
+    estimator = EngagementEstimator(config)
 
     samples = read_tracker(args.tracker, args.format)
     samples = dataclasses.replace(samples, time=samples.time + args.time_offset)
@@ -153,13 +155,14 @@ def cmd_estimate(args: argparse.Namespace) -> int:
             f"(tracker {samples.time[0]:.3f}..{samples.time[-1]:.3f} s, log "
             f"{bounds[0]:.3f}..{bounds[-1]:.3f} s); put both on one clock with --time-offset")
     trials = estimate_trials(estimator, samples, keep, bounds, targets, sign)
-    e_prev = estimator.e0
+    e_prev = config.e0
     rewards = []
     for tr in trials:  # the reward the kernel's head-pose channel computes from e_hat
         if math.isnan(tr.msd):
             rewards.append(math.nan)
         else:
-            rewards.append(float(reward(tr.e_hat, e_prev, task.lam, task.e_min, task.e_max)))
+            rewards.append(float(reward(tr.e_hat, e_prev, config.lam, config.e_min,
+                                          config.e_max)))
         e_prev = tr.e_hat
     names = OUT_COLUMNS if args.log is not None else tuple(
         c for c in OUT_COLUMNS if c not in ("action", "logged_reward"))

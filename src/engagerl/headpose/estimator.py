@@ -35,7 +35,9 @@ cube's yaw):
 
 :func:`engagerl.kernels.headpose.headpose_respond` is the jitted trial the kernel calls;
 :class:`EngagementEstimator` is the same estimator for real yaw samples (degrees), for a robot
-with a head-pose tracker.
+with a head-pose tracker, configured by :class:`HeadposeConfig` (the estimator's settings under
+their own names, ``k`` for the task's ``hp_k``; :data:`engagerl.headpose.TASK_SETTINGS` maps
+them), which a served session's ``"headpose"`` and ``engagerl estimate`` use too.
 """
 
 from __future__ import annotations
@@ -43,13 +45,15 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, fields, replace
+from typing import Any
 
 import numpy as np
 
 from engagerl.errors import UsageError
+from engagerl.headpose import TASK_SETTINGS
 from engagerl.kernels.headpose import estimate_step, implied_h
-from engagerl.task import HP_MAPS, HP_MSD_REFERENCES
+from engagerl.task import HP_MAPS, HP_MSD_REFERENCES, TaskConfig
 
 MSD_REFERENCES = HP_MSD_REFERENCES
 """What the yaw deviation is measured from: the pointed cube, or the observations' mean."""
@@ -104,50 +108,56 @@ def chi2_ppf(q: float, dof: int) -> float:
     return 0.5 * (lo + hi)
 
 
-@dataclass
-class EngagementEstimator:
-    """Online engagement estimate from real head-yaw samples, for a robot's head-pose tracker.
+_TASK = TaskConfig()  # the defaults: those of the task the reproduction is calibrated on
 
-    >>> est = EngagementEstimator(k=1.0, width=10 ** 0.5, sigma_n=1.0)
-    >>> e_hat = est.update([1.0, -0.5, 0.2, 0.1, -1.2], target_yaw=0.0)
+@dataclass(frozen=True)
+class HeadposeConfig:
+    """How a trial's head-yaw samples become the engagement estimate e_hat and the reward:
+    the one configuration of :class:`EngagementEstimator`, of a served session's
+    ``"headpose"`` and of ``engagerl estimate``.
 
-    Each :meth:`update` takes one trial's yaw samples (degrees) and the yaw of the object the
-    robot points at, and returns the new estimate ``e_hat``. The configuration fields mean what
-    the task settings of the same name mean (:meth:`from_task` copies them); the learned state
-    is ``e_hat`` and the last trial's ``msd``, ``h_hat`` and ``interval``.
+    Each default is the task's (:class:`~engagerl.task.TaskConfig`, the setting named in
+    :data:`TASK_SETTINGS`), on which the reproduction is calibrated; in particular ``width``
+    is ``hp_width`` = 10 (an earlier estimator defaulted to sqrt(10), unlike the task and the
+    server). :meth:`from_task` reads a task's settings."""
 
-    ``interval`` is a (low, high) range of the new estimate at ``confidence``: with n samples,
-    ``n' MSD^2 / (s^2 + sigma_n^2)`` is chi-square with n' degrees of freedom (n' = n about the
-    cube, n - 1 about the mean), which bounds the person's spread s and so H_hat; its width grows
-    with the measurement noise.
-    """
-
-    k: float = 1.0
-    """yaw spread per unit of parameter error (degrees per unit)"""
-    width: float = 10.0 ** 0.5
-    """width of the re-engagement function used to turn MSD / k into H_hat"""
-    sigma_n: float = 1.0
-    """standard deviation of the tracker's measurement noise (degrees)"""
-    noise_correction: bool = False
-    """subtract sigma_n^2 from the squared MSD"""
-    msd_reference: str = "cube"
+    sigma_n: float = _TASK.sigma_n
+    """standard deviation of the tracker's measurement noise (degrees, >= 0)"""
+    k: float = _TASK.hp_k
+    """yaw spread per unit of parameter error (degrees per unit, > 0)"""
+    width: float = _TASK.hp_width
+    """width of the re-engagement function used to turn MSD / k into H_hat (> 0)"""
+    noise_correction: bool = _TASK.hp_noise_correction
+    """subtract sigma_n^2 from the squared MSD before inverting it"""
+    msd_reference: str = _TASK.hp_msd_reference
     """'cube' (RMS deviation from the pointed object) or 'mean' (sample standard deviation)"""
-    mapping: str = "dynamics"
+    mapping: str = _TASK.hp_map
     """'dynamics' (engagement dynamics on H_hat) or 'instant' (e_hat read off H_hat)"""
     confidence: float = 0.95
-    eta1: float = 0.1
-    eta2: float = 0.05
-    e0: float = 5.0
-    e_min: float = 0.0
-    e_max: float = 10.0
-    e_hat: float = field(init=False)
-    msd: float = field(init=False, default=math.nan)
-    h_hat: float = field(init=False, default=math.nan)
-    interval: tuple[float, float] = field(init=False, default=(math.nan, math.nan))
+    """confidence level of the estimate's interval, in (0, 1)"""
+    eta1: float = _TASK.eta1
+    """re-engagement rate of the estimate's dynamics, in [0, 1]"""
+    eta2: float = _TASK.eta2
+    """forgetting rate of the estimate's dynamics, in [0, 1]"""
+    e0: float = _TASK.e0
+    """initial estimate, in [e_min, e_max]"""
+    e_min: float = _TASK.e_min
+    """lowest engagement"""
+    e_max: float = _TASK.e_max
+    """highest engagement (> e_min)"""
+    lam: float = _TASK.lam
+    """weight of the change of e_hat in the reward computed from it, in [0, 1]"""
 
     def __post_init__(self) -> None:
+        for f in fields(self):
+            x = getattr(self, f.name)
+            if f.type == "float" and (isinstance(x, bool) or not isinstance(x, (int, float))
+                                      or not math.isfinite(x)):
+                raise UsageError(f"head-pose setting {f.name}={x!r} must be a finite number")
+            if f.type == "bool" and not isinstance(x, bool):
+                raise UsageError(f"head-pose setting {f.name}={x!r} must be true or false")
         if not (self.k > 0 and self.width > 0 and self.sigma_n >= 0):
-            raise UsageError("EngagementEstimator needs k > 0, width > 0 and sigma_n >= 0")
+            raise UsageError("head-pose settings need k > 0, width > 0 and sigma_n >= 0")
         if self.msd_reference not in MSD_REFERENCES:
             raise UsageError(f"msd_reference={self.msd_reference!r}; valid: "
                              f"{', '.join(MSD_REFERENCES)}")
@@ -155,21 +165,80 @@ class EngagementEstimator:
             raise UsageError(f"mapping={self.mapping!r}; valid: {', '.join(ESTIMATE_MAPS)}")
         if not 0.0 < self.confidence < 1.0:
             raise UsageError("confidence must lie in (0, 1)")
+        for name in ("eta1", "eta2", "lam"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise UsageError(f"head-pose setting {name}={getattr(self, name)!r} must lie "
+                                 "in [0, 1]")
+        if not self.e_min < self.e_max:
+            raise UsageError("head-pose settings need e_min < e_max")
         if not self.e_min <= self.e0 <= self.e_max:
-            raise UsageError("EngagementEstimator needs e_min <= e0 <= e_max")
-        self.e_hat = self.e0
+            raise UsageError("head-pose settings need e_min <= e0 <= e_max")
+
+    @classmethod
+    def from_task(cls, task: TaskConfig, confidence: float = 0.95) -> HeadposeConfig:
+        """The settings of ``task`` (each field from the task setting :data:`TASK_SETTINGS`
+        names), with ``confidence`` for the interval."""
+        if not isinstance(task, TaskConfig):
+            raise UsageError("from_task needs a TaskConfig")
+        return cls(confidence=confidence,
+                   **{name: getattr(task, alias) for name, alias in TASK_SETTINGS.items()})
+
+
+class EngagementEstimator:
+    """Online engagement estimate from real head-yaw samples, for a robot's head-pose tracker.
+
+    >>> est = EngagementEstimator(HeadposeConfig(k=1.0, sigma_n=1.0))
+    >>> est = EngagementEstimator(k=1.0, sigma_n=1.0)   # the same: the config's fields
+    >>> e_hat = est.update([1.0, -0.5, 0.2, 0.1, -1.2], target_yaw=0.0)
+
+    Each :meth:`update` takes one trial's yaw samples (degrees) and the yaw of the object the
+    robot points at, and returns the new estimate ``e_hat``. The configuration is
+    :attr:`config`, a :class:`HeadposeConfig` (its fields read through: ``est.k`` is
+    ``est.config.k``); keywords given beside it replace its fields. The learned state is
+    ``e_hat`` and the last trial's ``msd``, ``h_hat`` and ``interval``.
+
+    ``interval`` is a (low, high) range of the new estimate at ``confidence``: with n samples,
+    ``n' MSD^2 / (s^2 + sigma_n^2)`` is chi-square with n' degrees of freedom (n' = n about the
+    cube, n - 1 about the mean), which bounds the person's spread s and so H_hat; its width grows
+    with the measurement noise.
+    """
+
+    def __init__(self, config: HeadposeConfig | None = None, *, sigma_n: float | None = None,
+                 k: float | None = None, width: float | None = None,
+                 noise_correction: bool | None = None, msd_reference: str | None = None,
+                 mapping: str | None = None, confidence: float | None = None,
+                 eta1: float | None = None, eta2: float | None = None, e0: float | None = None,
+                 e_min: float | None = None, e_max: float | None = None,
+                 lam: float | None = None) -> None:
+        given: dict[str, Any] = {"sigma_n": sigma_n, "k": k, "width": width,
+                                 "noise_correction": noise_correction,
+                                 "msd_reference": msd_reference,
+                                 "mapping": mapping, "confidence": confidence, "eta1": eta1,
+                                 "eta2": eta2, "e0": e0, "e_min": e_min, "e_max": e_max,
+                                 "lam": lam}
+        base = HeadposeConfig() if config is None else config
+        self.config = replace(base, **{n: v for n, v in given.items() if v is not None})
+        """the estimator's settings"""
+        self.e_hat = self.config.e0
+        self.msd = math.nan
+        self.h_hat = math.nan
+        self.interval: tuple[float, float] = (math.nan, math.nan)
+
+    def __getattr__(self, name: str) -> Any:
+        # the settings read through to the config (called only for names not found otherwise)
+        if name in _CONFIG_FIELDS:
+            return getattr(self.__dict__["config"], name)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    def __repr__(self) -> str:
+        return f"EngagementEstimator({self.config!r}, e_hat={self.e_hat!r})"
 
     @classmethod
     def from_task(cls, task: object) -> EngagementEstimator:
         """The estimator a simulated robot uses under a :class:`~engagerl.task.TaskConfig`."""
-        from engagerl.task import TaskConfig
-
         if not isinstance(task, TaskConfig):
             raise UsageError("from_task needs a TaskConfig")
-        return cls(k=task.hp_k, width=task.hp_width, sigma_n=task.sigma_n,
-                   noise_correction=task.hp_noise_correction, msd_reference=task.hp_msd_reference,
-                   mapping=task.hp_map, eta1=task.eta1, eta2=task.eta2, e0=task.e0,
-                   e_min=task.e_min, e_max=task.e_max)
+        return cls(HeadposeConfig.from_task(task))
 
     # -- one trial ---------------------------------------------------------------------------
     def _deviations(self, yaws: Sequence[float] | np.ndarray, target_yaw: float) -> np.ndarray:
@@ -178,21 +247,23 @@ class EngagementEstimator:
             raise UsageError("yaw samples must be a non-empty 1-D sequence of finite degrees")
         if not math.isfinite(float(target_yaw)):
             raise UsageError("target_yaw must be a finite angle in degrees")
-        if self.msd_reference == "mean" and y.size < 2:
+        if self.config.msd_reference == "mean" and y.size < 2:
             raise UsageError("msd_reference='mean' needs at least two yaw samples per trial")
         return y - float(target_yaw)
 
     def _msd2(self, dev: np.ndarray) -> tuple[float, int]:
-        if self.msd_reference == "mean":
+        if self.config.msd_reference == "mean":
             return float(np.var(dev, ddof=1)), dev.size - 1
         return float(np.mean(dev * dev)), dev.size
 
     def _h(self, msd2: float) -> float:
-        return float(implied_h(msd2, self.k, self.width, self.sigma_n, self.noise_correction))
+        c = self.config
+        return float(implied_h(msd2, c.k, c.width, c.sigma_n, c.noise_correction))
 
     def _step(self, e_hat: float, h: float) -> float:
-        return float(estimate_step(e_hat, h, self.mapping == "instant", self.eta1, self.eta2,
-                                   self.e_min, self.e_max))
+        c = self.config
+        return float(estimate_step(e_hat, h, c.mapping == "instant", c.eta1, c.eta2, c.e_min,
+                                   c.e_max))
 
     def implied_h(self, yaws: Sequence[float] | np.ndarray, target_yaw: float) -> float:
         """H_hat of one trial's samples (sets :attr:`msd`; does not move the estimate)."""
@@ -202,10 +273,10 @@ class EngagementEstimator:
 
     def spread_interval(self, msd2: float, dof: int) -> tuple[float, float]:
         """Range of the person's spread s (degrees) consistent with ``msd2`` at ``confidence``."""
-        alpha = 1.0 - self.confidence
+        alpha = 1.0 - self.config.confidence
         lo_q, hi_q = chi2_ppf(1.0 - alpha / 2.0, dof), chi2_ppf(alpha / 2.0, dof)
         total_lo, total_hi = dof * msd2 / lo_q, dof * msd2 / max(hi_q, 1e-300)
-        n2 = self.sigma_n * self.sigma_n
+        n2 = self.config.sigma_n * self.config.sigma_n
         return math.sqrt(max(0.0, total_lo - n2)), math.sqrt(max(0.0, total_hi - n2))
 
     def update(self, yaws: Sequence[float] | np.ndarray, target_yaw: float) -> float:
@@ -217,7 +288,7 @@ class EngagementEstimator:
         s_lo, s_hi = self.spread_interval(msd2, dof)
         # H at the bounds of the spread, read as the point estimate reads the MSD: the expected
         # squared MSD at spread s is s^2 + sigma_n^2 (and _h removes sigma_n^2 if correcting).
-        n2 = self.sigma_n ** 2
+        n2 = self.config.sigma_n ** 2
         h_hi, h_lo = self._h(s_lo * s_lo + n2), self._h(s_hi * s_hi + n2)
         previous = self.e_hat
         self.e_hat = self._step(previous, self.h_hat)
@@ -226,7 +297,13 @@ class EngagementEstimator:
 
     def reset(self) -> None:
         """Forget the learned state (back to e0)."""
-        self.e_hat = self.e0
+        self.e_hat = self.config.e0
         self.msd = math.nan
         self.h_hat = math.nan
         self.interval = (math.nan, math.nan)
+
+
+_CONFIG_FIELDS = frozenset(f.name for f in fields(HeadposeConfig))
+if set(TASK_SETTINGS) != _CONFIG_FIELDS - {"confidence"}:  # one spelling each, no drift
+    raise AssertionError("engagerl.headpose.TASK_SETTINGS must name every HeadposeConfig "
+                         "field but confidence")

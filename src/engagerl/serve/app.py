@@ -2,7 +2,8 @@
 
 =========================================  ============================================
 ``POST /sessions``                         create: ``{"model", "preset" | "params" |
-                                           "experiment", "seed", ...}`` -> ``{"id",
+                                           "experiment", "seed", ...}`` (the fields of
+                                           engagerl.spec.AgentSpec) -> ``{"id",
                                            "decision": {"action", "param"}, ...}``
 ``GET /sessions``                          every session's summary
 ``GET /sessions/{id}``                     one session's state (step, decision, beta, ...)
@@ -34,7 +35,7 @@ import json
 import math
 from collections.abc import AsyncIterator, Awaitable, Callable, MutableMapping
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from importlib import resources
 from typing import Annotated, Any, Literal
 
@@ -49,7 +50,9 @@ from starlette.staticfiles import StaticFiles
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
 from engagerl.errors import UsageError
+from engagerl.headpose.estimator import HeadposeConfig
 from engagerl.serve.sessions import (
+    SERVED_LIMITS,
     Session,
     SessionNotFound,
     SessionStopped,
@@ -59,6 +62,7 @@ from engagerl.serve.sessions import (
     Trial,
     resolve_config,
 )
+from engagerl.spec import AgentSpec, field_docs, spec_fields
 
 LEARN_WORKERS = 8
 """threads of the executor that runs learns (each holds the GIL for about 0.1 ms and waits
@@ -81,37 +85,75 @@ class _Body(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
 
 
-class HeadposeBody(_Body):
-    """Settings of the engagement estimator (engagerl.headpose.estimator.EngagementEstimator)."""
+_AGENT_DOC = field_docs(AgentSpec)
+_HEADPOSE_DOC = field_docs(HeadposeConfig)
+PARAM_LIMIT = 1e6
+"""bound of the served agent's parameter range and of the head-pose engagement bounds"""
 
-    k: float | None = Field(None, gt=0, le=1e3)
-    width: float | None = Field(None, gt=0, le=1e3)
-    sigma_n: float | None = Field(None, ge=0, le=90)
-    noise_correction: bool | None = None
-    msd_reference: Literal["cube", "mean"] | None = None
-    mapping: Literal["dynamics", "instant"] | None = None
-    confidence: float | None = Field(None, gt=0, lt=1)
-    eta1: float | None = Field(None, ge=0, le=1)
-    eta2: float | None = Field(None, ge=0, le=1)
-    e0: float | None = Field(None, ge=-1e6, le=1e6)
-    e_min: float | None = Field(None, ge=-1e6, le=1e6)
-    e_max: float | None = Field(None, ge=-1e6, le=1e6)
-    lam: float | None = Field(None, ge=0, le=1)
+
+class HeadposeBody(_Body):
+    """Settings of the engagement estimator: the fields of
+    :class:`~engagerl.headpose.estimator.HeadposeConfig` (left out: the task's, or the
+    experiment's); their meaning is the config's field docs (the schema's descriptions)."""
+
+    sigma_n: float | None = Field(None, ge=0, le=90, description=_HEADPOSE_DOC["sigma_n"])
+    k: float | None = Field(None, gt=0, le=1e3, description=_HEADPOSE_DOC["k"])
+    width: float | None = Field(None, gt=0, le=1e3, description=_HEADPOSE_DOC["width"])
+    noise_correction: bool | None = Field(None, description=_HEADPOSE_DOC["noise_correction"])
+    msd_reference: Literal["cube", "mean"] | None = Field(
+        None, description=_HEADPOSE_DOC["msd_reference"])
+    mapping: Literal["dynamics", "instant"] | None = Field(
+        None, description=_HEADPOSE_DOC["mapping"])
+    confidence: float | None = Field(None, gt=0, lt=1, description=_HEADPOSE_DOC["confidence"])
+    eta1: float | None = Field(None, ge=0, le=1, description=_HEADPOSE_DOC["eta1"])
+    eta2: float | None = Field(None, ge=0, le=1, description=_HEADPOSE_DOC["eta2"])
+    e0: float | None = Field(None, ge=-PARAM_LIMIT, le=PARAM_LIMIT,
+                             description=_HEADPOSE_DOC["e0"])
+    e_min: float | None = Field(None, ge=-PARAM_LIMIT, le=PARAM_LIMIT,
+                                description=_HEADPOSE_DOC["e_min"])
+    e_max: float | None = Field(None, ge=-PARAM_LIMIT, le=PARAM_LIMIT,
+                                description=_HEADPOSE_DOC["e_max"])
+    lam: float | None = Field(None, ge=0, le=1, description=_HEADPOSE_DOC["lam"])
 
 
 class CreateBody(_Body):
-    model: str | None = Field(None, max_length=64)
-    preset: str | None = Field(None, max_length=64)
-    params: dict[Annotated[str, Field(max_length=64)], float] | None = Field(None,
-                                                                            max_length=64)
+    """``POST /sessions``: every field of :class:`~engagerl.spec.AgentSpec` (each optional:
+    left out, the spec's default or the experiment's; ``model`` or ``experiment`` is needed),
+    then the session's own ``experiment``, ``headpose`` and ``label``. The bounds here are
+    the server's (a JSON-safe seed, a body of bounded size); the spec checks the rest."""
+
+    model: str | None = Field(None, max_length=64, description=_AGENT_DOC["model"])
+    params: dict[Annotated[str, Field(max_length=64)], float] | None = Field(
+        None, max_length=64, description=_AGENT_DOC["params"])
+    preset: str | None = Field(None, max_length=64, description=_AGENT_DOC["preset"])
+    seed: int | None = Field(None, ge=0, le=SEED_MAX, description=_AGENT_DOC["seed"])
+    n_actions: int | None = Field(None, ge=1, le=16, description=_AGENT_DOC["n_actions"])
+    n_features: int | None = Field(None, ge=1, le=SERVED_LIMITS["n_features"],
+                                   description=_AGENT_DOC["n_features"])
+    sampling: Literal["grid", "continuous"] | None = Field(
+        None, description=_AGENT_DOC["sampling"])
+    param_min: float | None = Field(None, ge=-PARAM_LIMIT, le=PARAM_LIMIT,
+                                    description=_AGENT_DOC["param_min"])
+    param_max: float | None = Field(None, ge=-PARAM_LIMIT, le=PARAM_LIMIT,
+                                    description=_AGENT_DOC["param_max"])
+    grid_step: float | None = Field(None, gt=0, le=2 * PARAM_LIMIT,
+                                    description=_AGENT_DOC["grid_step"])
+    cacla: bool | None = Field(None, description=_AGENT_DOC["cacla"])
+    sigma2q_init: float | None = Field(None, ge=0, le=PARAM_LIMIT,
+                                       description=_AGENT_DOC["sigma2q_init"])
+    sigma_trend: bool | None = Field(None, description=_AGENT_DOC["sigma_trend"])
     experiment: str | None = Field(None, max_length=64)
-    seed: int = Field(0, ge=0, le=SEED_MAX)
-    n_actions: int | None = Field(None, ge=1, le=16)
-    sampling: Literal["grid", "continuous"] | None = None
-    cacla: bool = False
-    sigma_trend: bool | None = None
     headpose: HeadposeBody | None = None
     label: str = Field("", max_length=100)
+
+
+AGENT_FIELDS = frozenset(spec_fields())
+"""The fields of a create body that are the agent's (:class:`~engagerl.spec.AgentSpec`)."""
+for _schema, _config in ((CreateBody, AgentSpec), (HeadposeBody, HeadposeConfig)):
+    _left_out = [f.name for f in fields(_config) if f.name not in _schema.model_fields]
+    if _left_out:  # one configuration: every field of it is a served session's to set
+        raise AssertionError(f"{_schema.__name__} does not take {', '.join(_left_out)} of "
+                             f"{_config.__name__}")
 
 
 class LearnBody(_Body):
@@ -489,12 +531,10 @@ def create_app(store: SessionStore, *, token: str | None = None, max_body: int =
     async def create(request: Request) -> Response:
         b = _parse(CreateBody, await read_body(request))
         hp = None if b.headpose is None else b.headpose.model_dump(exclude_none=True)
+        agent = b.model_dump(include=AGENT_FIELDS, exclude_none=True)
 
         def work() -> dict[str, Any]:
-            cfg = resolve_config(model=b.model, preset=b.preset, params=b.params,
-                                 experiment=b.experiment, seed=b.seed, n_actions=b.n_actions,
-                                 sampling=b.sampling, cacla=b.cacla,
-                                 sigma_trend=b.sigma_trend, headpose=hp, label=b.label)
+            cfg = resolve_config(agent, experiment=b.experiment, headpose=hp, label=b.label)
             s = store.create(cfg)
             with s.lock:
                 return {"id": s.id, "decision": _decision(s), "step": s.step,

@@ -64,9 +64,12 @@ class Client:
         return list(self.request("GET", "/sessions")["sessions"])
 
     def create(self, **settings: Any) -> RemoteSession:
-        """A new session: ``model`` with ``preset`` and/or ``params``, or ``experiment``;
-        ``seed``; options (``cacla``, ``sigma_trend``, ``n_actions``, ``sampling``,
-        ``headpose``, ``label``), as the server's ``POST /sessions`` takes them."""
+        """A new session: ``model`` (with ``preset`` and/or ``params``) or ``experiment``,
+        and any other field of the agent's one configuration, ``engagerl.spec.AgentSpec``
+        (``seed``, ``n_actions``, ``n_features``, ``sampling``, ``sigma2q_init``, ...; its
+        field docs, and docs/robot.md, "Agent configuration", say what each means), then
+        ``headpose`` (the fields of ``engagerl.headpose.estimator.HeadposeConfig``) and
+        ``label``: the body of the server's ``POST /sessions``."""
         out = self.request("POST", "/sessions", settings)
         return RemoteSession(self, out["id"], out["decision"], int(out["step"]))
 

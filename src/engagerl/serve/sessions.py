@@ -36,20 +36,23 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
 from engagerl.agent import Decision, OnlineAgent
 from engagerl.errors import UsageError
-from engagerl.headpose.estimator import EngagementEstimator
+from engagerl.headpose.estimator import EngagementEstimator, HeadposeConfig
 from engagerl.io import DirLock, atomic_open, fsync_dir, stale_temp_files
 from engagerl.sessionlog import SessionLog, agent_record, read_session_log
+from engagerl.spec import AgentSpec, spec_fields
 from engagerl.task import TaskConfig
 from engagerl.task import reward as task_reward
 
 SESSION_FORMAT = "engagerl-serve-session"
-SESSION_VERSION = 1
+SESSION_VERSION = 2
+"""``session.json``'s layout this code writes (its config: the agent spec's fields, flat)"""
+READ_SESSION_VERSIONS = (1, 2)
 ID_RE = re.compile(r"^[A-Za-z0-9_-]{22}$")
 """A session id: 16 random bytes from :mod:`secrets`, URL-safe base64 (22 characters)."""
 HISTORY = 2000
@@ -88,134 +91,109 @@ class SessionStopped(RuntimeError):
 
 
 @dataclass(frozen=True)
-class HeadposeSettings:
-    """How raw yaw samples become the engagement estimate e_hat and the reward.
-
-    The fields are those of :class:`~engagerl.headpose.estimator.EngagementEstimator`, plus ``lam``,
-    the weight of the change of e_hat in the reward (the task's reward of docs/model.md,
-    "Task", with e_hat in place of e)."""
-
-    k: float
-    width: float
-    sigma_n: float
-    noise_correction: bool
-    msd_reference: str
-    mapping: str
-    confidence: float
-    eta1: float
-    eta2: float
-    e0: float
-    e_min: float
-    e_max: float
-    lam: float
-
-    @classmethod
-    def from_task(cls, task: TaskConfig, confidence: float = 0.95) -> HeadposeSettings:
-        est = EngagementEstimator.from_task(task)
-        return cls(k=est.k, width=est.width, sigma_n=est.sigma_n,
-                   noise_correction=est.noise_correction, msd_reference=est.msd_reference,
-                   mapping=est.mapping, confidence=confidence, eta1=est.eta1, eta2=est.eta2,
-                   e0=est.e0, e_min=est.e_min, e_max=est.e_max, lam=task.lam)
-
-    def estimator(self) -> EngagementEstimator:
-        kw = asdict(self)
-        kw.pop("lam")
-        return EngagementEstimator(**kw)
-
-
-@dataclass(frozen=True)
 class SessionConfig:
-    """Everything a session was created with: ``OnlineAgent(model, params, preset=preset,
-    seed=seed, ...)`` is its agent (``params``: the values that differ from the preset)."""
+    """Everything a session was created with: its agent (:class:`~engagerl.spec.AgentSpec`,
+    every option of :class:`~engagerl.agent.OnlineAgent`), the head-pose experiment it came
+    from, its estimator's settings (:class:`~engagerl.headpose.estimator.HeadposeConfig`) and
+    its label.
 
-    model: str
-    params: dict[str, float]
-    seed: int
-    preset: str = "default"
+    ``session.json`` holds it flat: the spec's fields, then ``experiment``, ``headpose`` and
+    ``label`` (version 2; a version-1 file, written before the spec carried ``n_features``
+    and ``sigma2q_init``, reads with their defaults, which its agent used)."""
+
+    agent: AgentSpec
     experiment: str | None = None
-    n_actions: int = 6
-    sampling: str = "grid"
-    param_min: float = -100.0
-    param_max: float = 100.0
-    grid_step: float = 5.0
-    cacla: bool = False
-    sigma_trend: bool = False
-    headpose: HeadposeSettings | None = None
+    headpose: HeadposeConfig | None = None
     label: str = ""
 
     def new_agent(self) -> OnlineAgent:
-        return OnlineAgent(self.model, self.params, preset=self.preset, seed=self.seed,
-                           n_actions=self.n_actions,
-                           sampling=self.sampling, param_min=self.param_min,
-                           param_max=self.param_max, grid_step=self.grid_step,
-                           cacla=self.cacla, sigma_trend=self.sigma_trend)
+        return OnlineAgent(self.agent)
 
     def to_json(self) -> dict[str, Any]:
-        d = asdict(self)
-        return d
+        return {**self.agent.to_dict(), "experiment": self.experiment,
+                "headpose": None if self.headpose is None else asdict(self.headpose),
+                "label": self.label}
 
     @classmethod
     def from_json(cls, d: Mapping[str, Any]) -> SessionConfig:
-        names = {f.name for f in fields(cls)}
-        kw = {k: v for k, v in d.items() if k in names}
-        if kw.get("headpose") is not None:
-            kw["headpose"] = HeadposeSettings(**kw["headpose"])
-        return cls(**kw)
+        """The configuration of a ``session.json``'s ``config`` (either version); an unknown
+        key, or a missing ``model``, ``params`` or ``seed``, raises ValueError."""
+        own = ("experiment", "headpose", "label")
+        unknown = sorted(set(d) - set(spec_fields()) - set(own))
+        if unknown:
+            raise ValueError(f"unknown field(s) {', '.join(unknown)}")
+        for name in ("model", "params", "seed"):  # written by every version
+            if name not in d:
+                raise ValueError(f"missing field {name!r}")
+        if not isinstance(d["model"], str):
+            raise ValueError(f"'model' must be a model name, not {d['model']!r}")
+        hp = d.get("headpose")
+        if hp is not None and not isinstance(hp, dict):
+            raise ValueError(f"'headpose' must be an object or null, not {hp!r}")
+        names = {f.name for f in fields(HeadposeConfig)}
+        if hp is not None and set(hp) != names:
+            raise ValueError("'headpose' must hold exactly "
+                             + ", ".join(f.name for f in fields(HeadposeConfig)))
+        label = d.get("label", "")
+        if not isinstance(label, str):
+            raise ValueError(f"'label' must be text, not {label!r}")
+        return cls(agent=AgentSpec.from_dict({k: v for k, v in d.items() if k not in own}),
+                   experiment=d.get("experiment"),
+                   headpose=None if hp is None else HeadposeConfig(**hp), label=label)
 
 
-def resolve_config(*, model: str | None, preset: str | None, params: Mapping[str, float] | None,
-                   experiment: str | None, seed: int, n_actions: int | None,
-                   sampling: str | None, cacla: bool, sigma_trend: bool | None,
-                   headpose: Mapping[str, Any] | None, label: str = "") -> SessionConfig:
+SERVED_LIMITS = {"n_features": 1024, "grid_points": 100_001}
+"""The most features, and the most points of the parameter's grid, a served session may have
+(its learners' arrays grow with both; POST /sessions refuses more in one line)."""
+
+
+def resolve_config(agent: Mapping[str, Any] | None = None, *, experiment: str | None = None,
+                   headpose: Mapping[str, Any] | None = None, label: str = ""
+                   ) -> SessionConfig:
     """A session's configuration from a create request (one line on any mistake).
 
+    ``agent``: the :class:`~engagerl.spec.AgentSpec` fields the request gives (``model`` is
+    required without ``experiment``); a field it leaves out takes the spec's default.
     ``experiment`` names a head-pose experiment configuration (``engagerl reproduce``'s, e.g.
-    ``calibrated``): its model, agent parameters, sigma rule, action count, sampling and
-    head-pose estimator; ``params`` and ``headpose`` then override single values."""
+    ``calibrated``): its model, agent parameters, sigma rule, action space and head-pose
+    estimator; ``agent``'s fields (``params`` value by value) and ``headpose`` then override
+    single values."""
+    given = dict(agent or {})
     task = TaskConfig()
     if experiment is not None:
         from engagerl.experiments.configs import get_config
 
-        if model is not None or preset is not None:
+        if "model" in given or "preset" in given:
             raise UsageError("give either 'experiment' or 'model'/'preset', not both")
-        from engagerl.models import get_model
-
         exp = get_config(experiment)
-        model_name = exp.model
-        uses = get_model(model_name).uses  # the others have no effect on this model
-        chosen = {k: v for k, v in exp.params().items() if k in uses}
         task = exp.task([exp.mu_base])
-        trend = exp.agent_options().sigma_trend if sigma_trend is None else sigma_trend
+        base = exp.agent_spec(task)
+        given["params"] = {**base.params, **given.get("params", {})}
+        spec = AgentSpec.from_dict({**base.to_dict(), **given})
     else:
-        if model is None:
+        if "model" not in given:
             raise UsageError("'model' is required (or 'experiment'); valid models: "
                              + ", ".join(_model_names()))
-        from engagerl.models import get_model
-
-        model_name = get_model(model).name
-        chosen = {}
-        trend = bool(sigma_trend)
-    chosen.update({k: float(v) for k, v in (params or {}).items()})
-    n = task.n_actions if n_actions is None else n_actions
-    samp = task.sampling if sampling is None else sampling
-    hp = HeadposeSettings.from_task(task)
+        spec = AgentSpec.from_dict(given)
+    if spec.n_features is not None and spec.n_features > SERVED_LIMITS["n_features"]:
+        raise UsageError(f"n_features={spec.n_features}: a served session takes at most "
+                         f"{SERVED_LIMITS['n_features']}")
+    points = spec.task().grid().size
+    if points > SERVED_LIMITS["grid_points"]:
+        raise UsageError(f"the parameter's grid has {points} points (param_min to param_max "
+                         f"by grid_step); a served session takes at most "
+                         f"{SERVED_LIMITS['grid_points']}: raise grid_step")
+    hp = HeadposeConfig.from_task(task)
     if headpose:
-        unknown = sorted(set(headpose) - {f.name for f in fields(HeadposeSettings)})
+        unknown = sorted(set(headpose) - {f.name for f in fields(HeadposeConfig)})
         if unknown:
             raise UsageError(f"unknown head-pose setting(s) {', '.join(unknown)}")
-        hp = HeadposeSettings(**{**asdict(hp), **headpose})
-    hp.estimator()  # checks the settings
-    if not hp.e_min < hp.e_max:
-        raise UsageError("head-pose settings need e_min < e_max")
-    cfg = SessionConfig(model=model_name, params=chosen, seed=seed, preset=preset or "default",
-                        experiment=experiment, n_actions=n, sampling=samp,
-                        param_min=task.param_min, param_max=task.param_max,
-                        grid_step=task.grid_step, cacla=cacla, sigma_trend=trend,
-                        headpose=hp, label=label)
-    agent = cfg.new_agent()  # checks the parameters and the options, with the agent's own
-    for name, floor in STABLE_FROM.items():  # messages; then the stricter floors
-        value = agent.params[name]
-        if name in agent.model.uses and value < floor:
+        hp = replace(hp, **headpose)  # checks the settings
+    cfg = SessionConfig(agent=spec, experiment=experiment, headpose=hp, label=label)
+    new = cfg.new_agent()
+    for name, floor in STABLE_FROM.items():  # the stricter floors of a served session
+        value = new.params[name]
+        if name in new.model.uses and value < floor:
             raise UsageError(f"{name}={value:g}: a served session needs {name} >= {floor:g} "
                              "(below it the reward average's update overshoots more each step "
                              "and the agent's numbers become NaN)")
@@ -419,12 +397,12 @@ class Session:
     # -- what clients see --------------------------------------------------------------
     def summary(self) -> dict[str, Any]:
         d = self.decision
-        return {"id": self.id, "label": self.config.label, "model": self.config.model,
-                "preset": None if self.config.experiment else self.config.preset,
+        return {"id": self.id, "label": self.config.label, "model": self.config.agent.model,
+                "preset": None if self.config.experiment else self.config.agent.preset,
                 "experiment": self.config.experiment,
                 "params": {k: v for k, v in self.agent.params.items()
                            if k in self.agent.model.uses},
-                "seed": self.config.seed, "created": self.created, "step": self.step,
+                "seed": self.config.agent.seed, "created": self.created, "step": self.step,
                 "decision": {"action": d.action, "param": _none_if_nan(d.param)},
                 "beta": _none_if_nan(self.agent.beta), "sigma": _none_if_nan(self.agent.sigma),
                 "e_hat": _none_if_nan(self.e_hat), "snapshot_step": self.snapshot_step,
@@ -535,7 +513,7 @@ def _load_session(directory: Path, snapshot_every: int) -> Session:
         log.close()
         raise
     history: deque[Trial] = deque((Trial.of(r) for r in rows), maxlen=HISTORY)
-    est = cfg.headpose.estimator() if cfg.headpose is not None else None
+    est = EngagementEstimator(cfg.headpose) if cfg.headpose is not None else None
     if est is not None:
         estimated = [t.e_hat for t in history if math.isfinite(t.e_hat)]
         if estimated:
@@ -564,9 +542,9 @@ def _read_session_file(path: Path) -> tuple[SessionConfig, float]:
     except (OSError, ValueError) as exc:
         raise UsageError(f"{path}: cannot read it ({exc})") from None
     if not isinstance(meta, dict) or meta.get("format") != SESSION_FORMAT or (
-            meta.get("version") != SESSION_VERSION):
+            meta.get("version") not in READ_SESSION_VERSIONS):
         raise UsageError(f"{path} is not a session file ({SESSION_FORMAT!r}, version "
-                         f"{SESSION_VERSION})")
+                         f"{' or '.join(map(str, READ_SESSION_VERSIONS))})")
     created = meta.get("created")
     if isinstance(created, bool) or not isinstance(created, (int, float)) or not (
             math.isfinite(created)):
@@ -575,18 +553,8 @@ def _read_session_file(path: Path) -> tuple[SessionConfig, float]:
     if not isinstance(conf, dict):
         raise UsageError(f"{path}: 'config' must be an object, not {conf!r}"[:300])
     try:
-        if not isinstance(conf.get("model"), str):
-            raise ValueError(f"'model' must be a model name, not {conf.get('model')!r}")
-        hp = conf.get("headpose")
-        if hp is not None and not isinstance(hp, dict):
-            raise ValueError(f"'headpose' must be an object or null, not {hp!r}")
-        if hp is not None and set(hp) != {f.name for f in fields(HeadposeSettings)}:
-            raise ValueError("'headpose' must hold exactly "
-                             + ", ".join(f.name for f in fields(HeadposeSettings)))
         cfg = SessionConfig.from_json(conf)
         cfg.new_agent()  # checks the model, the parameters and the options
-        if cfg.headpose is not None:
-            cfg.headpose.estimator()
     except (UsageError, TypeError, ValueError, KeyError, AttributeError) as exc:
         raise UsageError(f"{path}: its 'config' is not valid ({exc})"[:400]) from None
     return cfg, float(created)
