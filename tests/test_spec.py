@@ -176,3 +176,31 @@ def test_the_estimate_command_takes_the_configs_task_settings():
     from engagerl.headpose.cli import ESTIMATOR_SETTINGS
 
     assert ESTIMATOR_SETTINGS == tuple(TASK_SETTINGS.values())
+
+
+# -- the documentation lists them from the one source --------------------------------------
+def _doc_rows() -> dict[str, list[str]]:
+    from pathlib import Path
+
+    text = (Path(__file__).parents[1] / "docs" / "robot.md").read_text(encoding="utf-8")
+    section = text.split("## Agent configuration", 1)[1].split("\n## ", 1)[0]
+    rows: dict[str, list[str]] = {}
+    for line in section.splitlines():
+        if line.startswith("| `"):
+            cells = [c.strip() for c in line.strip().strip("|").split("|")]
+            rows.setdefault(cells[0].strip("`"), cells[1:])
+    return rows
+
+
+def test_robot_md_lists_every_field_with_its_default_and_doc():
+    rows = _doc_rows()
+    agent = AgentSpec().to_dict()
+    for name, doc in field_docs(AgentSpec).items():
+        default = "{}" if name == "params" else repr(agent[name])
+        default = default.replace("None", "null").replace("False", "false")
+        assert rows[name] == [f"`{default}`", doc], name
+    config = HeadposeConfig()
+    for name, doc in field_docs(HeadposeConfig).items():
+        alias = f"`{TASK_SETTINGS[name]}`" if name in TASK_SETTINGS else ""
+        value = repr(getattr(config, name)).replace("False", "false").replace("True", "true")
+        assert rows[name] == [alias, f"`{value}`", doc], name
