@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 
+from _cli import cli, one_line_error
 from engagerl.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
@@ -24,20 +25,6 @@ LOG31 = REPO / "tests" / "data" / "tcds2018" / "experiment31.csv"
 HAS_MUJOCO = importlib.util.find_spec("mujoco") is not None
 
 
-def cli(capsys, *argv: str) -> tuple[int, str, str]:
-    code = main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def one_line_error(code: int, err: str, *fragments: str) -> str:
-    assert code == 2, err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    assert "Traceback" not in err and "usage:" not in err
-    for f in fragments:
-        assert f in lines[0], lines[0]
-    return lines[0]
 
 
 # -- argparse's mistakes: one line naming --help, not the whole usage --------------------------

@@ -18,9 +18,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from _cli import cli, one_line_error
 from _fs import Tmpfs, fill
 from conftest import load_log
-from engagerl.cli import main
 from engagerl.errors import UsageError
 from engagerl.io import (
     DirLock,
@@ -35,21 +35,6 @@ from engagerl.io import (
 DATA = Path(__file__).parent / "data" / "tcds2018"
 LOG41 = str(DATA / "experiment41.csv")
 SHORT = ("--task", "blocks=1,block_length=100")
-
-
-def cli(capsys, *argv: str) -> tuple[int, str, str]:
-    code = main(list(argv))
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def one_line_error(code: int, err: str, *fragments: str) -> None:
-    assert code == 2, err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    assert "Traceback" not in err
-    for f in fragments:
-        assert f in lines[0], lines[0]
 
 
 def engagerl_proc(*argv: str, **kw) -> subprocess.Popen:
