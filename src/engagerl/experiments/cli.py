@@ -8,6 +8,7 @@ from pathlib import Path
 
 from engagerl.errors import UsageError
 from engagerl.io import check_output_dir
+from engagerl.progress import wants_progress
 
 
 def _positive(text: str) -> int:
@@ -48,8 +49,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
                              "seed's figures and tables, and the score at every seed)")
         seeds = parse_seeds(args.seeds)
     seed = seeds[0] if seeds else (args.seed if args.seed is not None else 0)
-    res = reproduce(exp, out, seed=seed, quick=args.quick, progress=not args.no_progress,
-                    seeds=seeds)
+    res = reproduce(exp, out, seed=seed, quick=args.quick,
+                    progress=wants_progress(args.no_progress), seeds=seeds)
     n_pass = sum(c.passed for c in res.claims)
     print(f"reproduction of the seed paper (configuration {exp.name}, seed {seed}"
           f"{', quick' if args.quick else ''}) written to {out} in {res.seconds:.1f} s")
@@ -84,7 +85,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     total = cal.total_evaluations(args.samples, args.agents, args.generations, args.children,
                                   args.elite, args.validate)
     bar = None
-    if not args.no_progress:
+    if wants_progress(args.no_progress):  # a bar where a person watches
         from tqdm import tqdm
 
         bar = tqdm(total=total, desc="calibrate", unit="candidate", file=sys.stderr)
@@ -137,7 +138,7 @@ def cmd_readings(args: argparse.Namespace) -> int:
         [budget.flags(), f"--seed {args.seed}", f"--seeds {args.seeds}"]
         + ([f"--only {args.only}"] if args.only else []))
     bar = None
-    if not args.no_progress:
+    if wants_progress(args.no_progress):  # a bar where a person watches
         from tqdm import tqdm
 
         bar = tqdm(total=budget.evaluations() * len(readings), desc="readings",
