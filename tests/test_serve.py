@@ -435,6 +435,11 @@ def test_edited_log_is_refused(state_dir):
     cells[4] = repr(float(cells[4]) + 0.5)  # the reward of step 4
     lines[5] = ",".join(cells)
     log.write_text("".join(lines))
+    with pytest.raises(UsageError, match=f"{re.escape(str(log))} line 6: its chain digest "):
+        SessionStore(state_dir).open()
+    # without the chain cells (as a log written before them), the replay still catches it
+    lines[1:] = [line.rpartition(",")[0] + ",\n" for line in lines[1:]]
+    log.write_text("".join(lines))
     with pytest.raises(UsageError, match=f"{re.escape(str(log))} line 6: replaying step 4 "):
         SessionStore(state_dir).open()
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
@@ -341,3 +342,92 @@ def test_every_float_and_text_reads_back_exactly(tmp_path_factory, x, ys, text):
         math.copysign(1.0, x)  # -0.0 stays -0.0
     assert row["e_hat"] == text
     assert list(iter_list(row["yaws"])) == ys
+
+
+# -- the chain ---------------------------------------------------------------------------------
+@contextlib.contextmanager
+def _case(name):
+    try:
+        yield
+    except AssertionError as exc:
+        raise AssertionError(f"{name}: {exc}") from None
+
+
+def _lines(path):
+    return path.read_text().splitlines(keepends=True)
+
+
+def test_every_line_is_chained_and_a_change_is_refused_naming_the_line(tmp_path):
+    path = tmp_path / "s.csv"
+    _session(path, steps=12)
+    lines = _lines(path)
+    with SessionLog(path) as log:
+        assert log.rows == 13 and log.first_chained == 0
+        assert log.digest == lines[-1].rstrip("\n").rpartition(",")[2].encode()
+        assert log.digest_at(4) == lines[5].rstrip("\n").rpartition(",")[2].encode()
+    cases = {
+        "edited": lambda ls: ls.__setitem__(5, ls[5].replace(",0.", ",1.", 1)),
+        "deleted": lambda ls: ls.__delitem__(5),
+        "reordered": lambda ls: ls.insert(6, ls.pop(5)),
+        "cut": lambda ls: ls.__setitem__(5, ls[5][:30] + "\n"),
+    }
+    for name, change in cases.items():
+        changed = list(lines)
+        change(changed)
+        path.write_text("".join(changed))
+        with pytest.raises(UsageError, match=f"{path} line [56]: "), _case(name):
+            SessionLog(path)
+    path.write_text("".join(lines))
+    with pytest.raises(UsageError, match="line 2: its chain digest"):
+        SessionLog(path, chain_seed="another session")  # the seed is the first link
+
+
+def test_a_log_written_before_the_chain_is_chained_from_its_end(tmp_path):
+    path = tmp_path / "s.csv"
+    old = COLUMNS[:-1]
+    agent = OnlineAgent("meta", preset="tcds-best", seed=2)
+    agent.act()
+    with SessionLog(path, old) as log:
+        log.append(agent_record(agent, None, None, time=0.0))
+        for t in range(5):
+            executed = agent.decision
+            agent.learn(0.1 * t)
+            log.append(agent_record(agent, executed, 0.1 * t, time=t + 1.0))
+    before = read_session_log(path)
+    with SessionLog(path) as log:
+        assert log.migrated and log.rows == 6 and log.first_chained is None
+        log.append({"step": 6, "prev_action": 1, "prev_param": 0.0, "reward": 0.5})
+        assert log.first_chained == 6
+    rows = read_session_log(path)
+    assert [{k: v for k, v in r.items() if k != "chain"} for r in rows[:6]] == before
+    assert [r["chain"] for r in rows] == [""] * 6 + [rows[6]["chain"]] != [""] * 7
+    with SessionLog(path) as log:  # now an ordinary chained log
+        assert not log.migrated and log.rows == 7
+    lines = _lines(path)
+    lines[2] = lines[2].replace(",0.0,", ",0.5,", 1)  # an old line: the new one covers it
+    path.write_text("".join(lines))
+    with pytest.raises(UsageError, match="line 8: its chain digest"):
+        SessionLog(path)
+
+
+def test_views_read_any_rows_without_the_whole_file(tmp_path, monkeypatch):
+    import engagerl.sessionlog as sessionlog
+
+    monkeypatch.setattr(sessionlog, "INDEX_EVERY", 4)
+    path = tmp_path / "s.csv"
+    with SessionLog(path) as log:
+        for t in range(23):
+            log.append({"step": t, "prev_action": 1, "prev_param": float(t), "reward": 0.0})
+        view = log.view()
+        log.append({"step": 23, "prev_action": 1, "prev_param": 23.0, "reward": 0.0})
+    assert view.rows == 23  # what it was when taken
+    every = read_session_log(path)
+    for start, stop in [(0, 23), (5, 9), (8, 12), (21, 30), (3, 3)]:
+        assert view.read(start, stop) == every[start:min(stop, 23)], (start, stop)
+    assert [r["step"] for r in view.rows_back(10, block=3)] == [str(t) for t in range(9, -1, -1)]
+    with SessionLog(path) as log:
+        assert log.rows == 24
+        log.truncate(13)  # and the chain goes on from there
+        log.append({"step": 13, "prev_action": 2, "prev_param": 1.0, "reward": 0.0})
+    with SessionLog(path) as log:
+        assert log.rows == 14

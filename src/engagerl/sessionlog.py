@@ -17,6 +17,13 @@ Like a database commit, :meth:`SessionLog.append` returns only once its line is 
 nothing that was appended. A crash during an append can leave a partial last line; opening
 the log again cuts it off (it was never acknowledged) and keeps every complete line.
 
+Every line is chained to the one before: its last cell, ``chain``, is a short digest of the
+previous line's digest and of this line's other cells (:func:`chain_digest`), so opening a
+log refuses, in one line naming the file and the line, a line that was edited, deleted,
+reordered or cut. A log written before the chain existed (no ``chain`` column) is rewritten
+once with the column, its old lines' cells empty, and chained from its end: the first new
+line's digest covers every line before it.
+
 The columns are those ``engagerl replay --log`` reads (``prev_action``, ``prev_param``,
 ``reward``: row t holds the decision executed at step t and its reward; row 0 the first
 decision, reward 0, as in the TCDS logs) plus the decision taken after the step, the
@@ -29,6 +36,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import hashlib
 import io
 import math
 import numbers
@@ -70,11 +78,32 @@ COLUMNS: tuple[str, ...] = (
     "target_yaw",  # yaw (degrees) of the object pointed at during this step
     "yaws",        # this step's head-yaw samples (degrees), ';'-separated
     "features",    # state features of the new decision, ';'-separated (empty: the default)
+    "chain",       # digest of the previous line's chain and this line's other cells
 )
 """Default columns of a session log, in file order."""
 REQUIRED: tuple[str, ...] = ("step", "prev_action", "prev_param", "reward")
 """What every record must hold (what ``engagerl replay --log`` reads, and the step)."""
 LIST_SEPARATOR = ";"
+CHAIN = "chain"
+"""The chain column: when a log has it, it is its last column."""
+INDEX_EVERY = 1024
+"""rows between two entries of a log's in-memory index (byte offset and chain digest), so
+that any row is found by reading at most this many lines"""
+_BLOCK = 1 << 20
+
+
+def chain_digest(previous: bytes, content: bytes) -> bytes:
+    """The chain cell of a line: 16 hex digits of BLAKE2b over the previous line's digest
+    (for the first data row: :func:`seed_digest`) and the line's bytes before its chain cell
+    (without the comma that precedes it)."""
+    return hashlib.blake2b(previous + b"\n" + content, digest_size=8).hexdigest().encode()
+
+
+def seed_digest(seed: str, header: bytes) -> bytes:
+    """The digest that the first data row of a log chains from: of ``seed`` (a session id,
+    or empty) and of the header line."""
+    return hashlib.blake2b(b"engagerl-session-log\n" + seed.encode("utf-8") + b"\n" + header,
+                           digest_size=8).hexdigest().encode()
 
 
 def _cell(name: str, value: object) -> str:
@@ -113,17 +142,38 @@ class SessionLog:
     Opening an existing log recovers it: a partial last line (a crash during an append) is
     cut off, every complete line is kept, and new records are appended after them. The file
     is locked against a second writer. ``columns`` fixes the header of a new log; an existing
-    log must have the same header.
+    log must have the same header (or, when ``columns`` ends with ``chain``, the same header
+    without it: a log written before the chain, which is rewritten once with the column).
+
+    With the ``chain`` column (the default columns have it), opening the log reads it once,
+    in blocks of 1 MiB, and checks every line's digest (``chain_seed``: what the first line
+    chains from, e.g. a session id): an edited, deleted, reordered or cut line is refused with
+    :class:`UsageError` naming the file and the line. :attr:`digest` is then the digest of the
+    last line, and :meth:`view` reads any rows without reading the whole file.
     """
 
-    def __init__(self, path: str | os.PathLike[str], columns: Sequence[str] = COLUMNS) -> None:
+    def __init__(self, path: str | os.PathLike[str], columns: Sequence[str] = COLUMNS, *,
+                 chain_seed: str = "") -> None:
         self.path = Path(path)
         self.columns = tuple(columns)
         missing = [c for c in REQUIRED if c not in self.columns]
         if missing or len(set(self.columns)) != len(self.columns):
             raise UsageError(f"session log columns must be distinct and include "
                              f"{', '.join(REQUIRED)}")
+        if CHAIN in self.columns[:-1]:
+            raise UsageError(f"the session log column {CHAIN!r} must be the last one")
+        self.chained = self.columns[-1] == CHAIN
         self._header = self._line(dict(zip(self.columns, self.columns, strict=True)))
+        self._seed = seed_digest(chain_seed, self._header)
+        self.digest = self._seed
+        """the chain digest of the last line (before any line: the seed's)"""
+        self.first_chained: int | None = None
+        """the first data row that carries a chain digest (None: none does; the rows before
+        it were written before the chain existed)"""
+        self._offsets: list[int] = []  # byte offset of rows 0, INDEX_EVERY, 2 INDEX_EVERY, ...
+        self._digests: list[bytes] = []  # the chain digest before each of them
+        self.size = 0
+        """bytes in the file (its complete lines)"""
         self.path.parent.mkdir(parents=True, exist_ok=True)
         created = not self.path.exists()
         self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_APPEND, 0o666)
@@ -131,10 +181,13 @@ class SessionLog:
             self._lock()
             self.recovered_bytes = 0
             """bytes of a partial last line cut off when the log was opened"""
+            self.migrated = False
+            """the log was written before the chain column and has just been given it"""
             self.rows = self._recover()
             """complete data rows in the log (the header not counted)"""
         except BaseException:
             os.close(self._fd)
+            self._fd = -1  # or __del__ would close the number again, maybe another file's
             raise
         if created:
             fsync_dir(self.path.parent)
@@ -149,25 +202,147 @@ class SessionLog:
             raise UsageError(f"session log {str(self.path)!r} is open for writing in another "
                              "process; close that one first") from None
 
+    def _complete_end(self, size: int) -> int:
+        """The offset just after the file's last newline (0: none)."""
+        pos = size
+        while pos > 0:
+            start = max(0, pos - 65536)
+            block = os.pread(self._fd, pos - start, start)
+            k = block.rfind(b"\n")
+            if k >= 0:
+                return start + k + 1
+            pos = start
+        return 0
+
     def _recover(self) -> int:
         size = os.fstat(self._fd).st_size
-        data = os.pread(self._fd, size, 0) if size else b""
-        end = data.rfind(b"\n") + 1  # everything after the last newline is a partial line
+        end = self._complete_end(size)  # everything after the last newline: a partial line
         if end < size:
             os.ftruncate(self._fd, end)
             self.recovered_bytes = size - end
-            data = data[:end]
-        if not data:
+        if end == 0:
             self._write(self._header)
+            self.size = len(self._header)
+            self._offsets, self._digests = [self.size], [self._seed]
             return 0
-        first, _, rest = data.partition(b"\n")
-        if first + b"\n" != self._header:
-            found = first.decode("utf-8", "replace")[:200]
-            raise UsageError(f"{str(self.path)!r} is not a session log with columns "
-                             f"{','.join(self.columns)} (its header is {found!r})")
+        first = os.pread(self._fd, len(self._header), 0)
+        if first != self._header:
+            first = os.pread(self._fd, min(end, 65536), 0).partition(b"\n")[0] + b"\n"
+            legacy = self._header[: -len(CHAIN) - 2] + b"\n" if self.chained else None
+            if first != legacy:
+                found = first[:-1].decode("utf-8", "replace")[:200]
+                raise UsageError(f"{str(self.path)!r} is not a session log with columns "
+                                 f"{','.join(self.columns)} (its header is {found!r})")
+            end = self._migrate(end)
         if self.recovered_bytes:
             _sync(self._fd)
-        return rest.count(b"\n")
+        self.size = end
+        return self._scan(len(self._header), end)
+
+    def _migrate(self, end: int) -> int:
+        """Rewrite a log written before the chain column with the column (its old lines'
+        cells empty), atomically and durably; the file is then the new one. Returns its
+        size."""
+        tmp = self.path.with_name(f".{self.path.name}.chain.tmp")
+        old_header = self._header[: -len(CHAIN) - 2] + b"\n"
+        size = len(self._header)
+        with open(tmp, "wb") as out:
+            out.write(self._header)
+            pos, rest = len(old_header), b""
+            while pos < end:
+                block = os.pread(self._fd, min(_BLOCK, end - pos), pos)
+                pos += len(block)
+                lines = (rest + block).split(b"\n")
+                rest = lines.pop()
+                data = b"".join(line + b",\n" for line in lines)
+                out.write(data)
+                size += len(data)
+            out.flush()
+            os.fsync(out.fileno())
+        new_fd = os.open(tmp, os.O_RDWR | os.O_APPEND)
+        try:
+            if fcntl is not None:
+                fcntl.flock(new_fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            os.rename(tmp, self.path)
+            fsync_dir(self.path.parent)
+        except BaseException:
+            os.close(new_fd)
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+            raise
+        os.close(self._fd)
+        self._fd = new_fd
+        self.migrated = True
+        return size
+
+    def _scan(self, start: int, end: int) -> int:
+        """Check every line's chain digest from byte ``start`` to ``end`` (reading blocks of
+        1 MiB), build the row index; returns the number of rows."""
+        digest, row, pos, rest = self._seed, 0, start, b""
+        offsets, digests = self._offsets, self._digests
+        offsets.clear()
+        digests.clear()
+        line_at = start
+        while pos < end:
+            block = os.pread(self._fd, min(_BLOCK, end - pos), pos)
+            pos += len(block)
+            lines = (rest + block).split(b"\n")
+            rest = lines.pop()
+            for line in lines:
+                if row % INDEX_EVERY == 0:
+                    offsets.append(line_at)
+                    digests.append(digest)
+                if self.chained:
+                    digest = self._follow(line, digest, row)
+                row += 1
+                line_at += len(line) + 1
+        if row % INDEX_EVERY == 0:
+            offsets.append(line_at)
+            digests.append(digest)
+        self.digest = digest
+        return row
+
+    def _follow(self, line: bytes, digest: bytes, row: int) -> bytes:
+        """The digest after data row ``row`` (a line without its newline), checked against
+        its chain cell."""
+        content, comma, cell = line.rpartition(b",")
+        where = f"{self.path} line {row + 2}"
+        if not comma:
+            raise UsageError(f"{where}: not a line of this log (no cells): the line is damaged"
+                             f"; {RECOVER}")
+        new = chain_digest(digest, content)
+        if cell == b"":
+            if self.first_chained is not None:
+                raise UsageError(f"{where}: the line has no chain digest but the lines before "
+                                 f"it have: it was edited or cut; {RECOVER}")
+        elif cell != new:
+            raise UsageError(f"{where}: its chain digest does not follow from the line before "
+                             "(this line was edited or cut, or a line before it was deleted or "
+                             f"moved); {RECOVER}")
+        elif self.first_chained is None:
+            self.first_chained = row
+        return new
+
+    # -- reading ---------------------------------------------------------------------------
+    def view(self) -> LogView:
+        """What a reader needs to read this log's rows (in any thread, without the writer's
+        lock, while appends go on): the rows and bytes complete now and the row index."""
+        return LogView(self.path, self.columns, self.rows, self.size,
+                       tuple(self._offsets), self.chained)
+
+    def digest_at(self, row: int) -> bytes:
+        """The chain digest after data row ``row`` (``-1``: the seed's)."""
+        if not -1 <= row < self.rows:
+            raise UsageError(f"row {row} is not in a log of {self.rows} rows")
+        if row == self.rows - 1:
+            return self.digest
+        k = (row + 1) // INDEX_EVERY
+        digest = self._digests[k]
+        first = k * INDEX_EVERY
+        if self.chained:
+            for line in self.view().lines(first, row + 1):
+                digest = chain_digest(digest, line.rpartition(b",")[0])
+        return digest
 
     # -- writing -------------------------------------------------------------------------
     def _line(self, record: Mapping[str, object]) -> bytes:
@@ -182,7 +357,7 @@ class SessionLog:
         try:
             n = os.write(self._fd, line)
             if n != len(line):
-                raise OSError(f"short write to {self.path} ({n} of {len(line)} bytes)")
+                raise OSError(f"short write to the session log ({n} of {len(line)} bytes)")
             _sync(self._fd)
         except OSError:
             with contextlib.suppress(OSError):
@@ -195,16 +370,16 @@ class SessionLog:
 
         ``record`` maps column names to numbers, text or lists of numbers (a list is written
         ';'-separated); a column left out, or None, is empty. An unknown column, a missing
-        required one (:data:`REQUIRED`) or a non-finite reward or parameter raises
-        :class:`UsageError`, and nothing is written. A failed write (a full disk) raises
-        ``OSError`` and leaves the log as it was.
+        required one (:data:`REQUIRED`), a ``chain`` (computed here) or a non-finite reward
+        or parameter raises :class:`UsageError`, and nothing is written. A failed write (a
+        full disk) raises ``OSError`` and leaves the log as it was.
         """
         if self._fd < 0:
-            raise UsageError(f"session log {str(self.path)!r} is closed")
-        unknown = [k for k in record if k not in self.columns]
+            raise UsageError("the session log is closed")
+        unknown = [k for k in record if k not in self.columns or k == CHAIN]
         if unknown:
             raise UsageError(f"unknown session log column(s) {', '.join(map(str, unknown))}; "
-                             f"columns: {', '.join(self.columns)}")
+                             f"columns: {', '.join(c for c in self.columns if c != CHAIN)}")
         absent = [c for c in REQUIRED if record.get(c) is None]
         if absent:
             raise UsageError(f"a session log record needs {', '.join(absent)}")
@@ -220,8 +395,22 @@ class SessionLog:
             if not ok:
                 raise UsageError(f"session log column {c!r} must be a finite number, "
                                  f"not {record[c]!r}")
-        self._write(self._line(record))
+        line = self._line(record)
+        digest = self.digest
+        if self.chained:  # the row ends with its empty chain cell: ",\n"
+            content = line[:-2]
+            digest = chain_digest(self.digest, content)
+            line = content + b"," + digest + b"\n"
+        before = self.size
+        self._write(line)
+        self.size = before + len(line)
+        self.digest = digest
+        if self.chained and self.first_chained is None:
+            self.first_chained = self.rows
         self.rows += 1
+        if self.rows % INDEX_EVERY == 0:
+            self._offsets.append(self.size)
+            self._digests.append(digest)
         return self.rows - 1
 
     def truncate(self, rows: int) -> None:
@@ -229,14 +418,16 @@ class SessionLog:
         of a saved agent state back to it."""
         if not 0 <= rows <= self.rows:
             raise UsageError(f"cannot keep {rows} rows of a log of {self.rows}")
-        size = os.fstat(self._fd).st_size
-        data = os.pread(self._fd, size, 0)
-        end = 0
-        for _ in range(rows + 1):  # the header, then `rows` lines
-            end = data.index(b"\n", end) + 1
+        end = self.view().offset(rows)
+        digest = self.digest_at(rows - 1)
         os.ftruncate(self._fd, end)
         _sync(self._fd)
-        self.rows = rows
+        self.rows, self.size, self.digest = rows, end, digest
+        keep = rows // INDEX_EVERY + 1
+        del self._offsets[keep:]
+        del self._digests[keep:]
+        if self.first_chained is not None and self.first_chained >= rows:
+            self.first_chained = None
 
     def close(self) -> None:
         if self._fd >= 0:
@@ -253,6 +444,71 @@ class SessionLog:
     def __del__(self) -> None:
         with contextlib.suppress(Exception):
             self.close()
+
+
+RECOVER = "see docs/robot.md, 'What is durable, and restarts'"
+
+
+class LogView:
+    """Rows ``0 .. rows - 1`` of a session log as they were when :meth:`SessionLog.view` was
+    taken: read by opening the file by name (so a reader never uses the writer's
+    descriptor), seeking through the row index, and reading only the rows asked for."""
+
+    def __init__(self, path: Path, columns: tuple[str, ...], rows: int, size: int,
+                 offsets: tuple[int, ...], chained: bool) -> None:
+        self.path, self.columns, self.rows, self.size = path, columns, rows, size
+        self._offsets, self.chained = offsets, chained
+
+    def offset(self, row: int) -> int:
+        """The byte offset of data row ``row`` (``rows``: the end)."""
+        if row >= self.rows:
+            return self.size
+        k = row // INDEX_EVERY
+        pos = self._offsets[k]
+        skip = row - k * INDEX_EVERY
+        if skip:
+            with open(self.path, "rb") as fh:
+                fh.seek(pos)
+                for _ in range(skip):
+                    pos += len(fh.readline())
+        return pos
+
+    def lines(self, start: int, stop: int) -> list[bytes]:
+        """The raw lines (without their newlines) of data rows ``start .. stop - 1``."""
+        start, stop = max(0, start), min(stop, self.rows)
+        if start >= stop:
+            return []
+        k = start // INDEX_EVERY
+        first = self._offsets[k]
+        last_k = -(-stop // INDEX_EVERY)
+        end = self._offsets[last_k] if last_k < len(self._offsets) else self.size
+        end = min(end, self.size)
+        with open(self.path, "rb") as fh:
+            fh.seek(first)
+            data = fh.read(end - first)
+        lines = data.split(b"\n")
+        skip = start - k * INDEX_EVERY
+        return lines[skip: skip + stop - start]
+
+    def read(self, start: int, stop: int) -> list[dict[str, str]]:
+        """Data rows ``start .. stop - 1`` as text by column (as :func:`read_session_log`)."""
+        out = []
+        names = self.columns
+        for i, cells in enumerate(csv.reader(
+                line.decode("utf-8", "replace") for line in self.lines(start, stop))):
+            if len(cells) != len(names):
+                raise UsageError(f"{self.path} line {start + i + 2}: {len(cells)} cells, but "
+                                 f"the header has {len(names)} columns")
+            out.append(dict(zip(names, cells, strict=True)))
+        return out
+
+    def rows_back(self, stop: int, block: int = INDEX_EVERY) -> Iterator[dict[str, str]]:
+        """Data rows ``stop - 1``, ``stop - 2``, ... 0, last first, read ``block`` at a time."""
+        while stop > 0:
+            start = max(0, stop - block)
+            yield from reversed(self.read(start, stop))
+            stop = start
+
 
 
 def agent_record(agent: OnlineAgent, executed: Decision | None, reward: float | None, *,

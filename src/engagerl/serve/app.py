@@ -35,6 +35,7 @@ import math
 from collections.abc import AsyncIterator, Awaitable, Callable, MutableMapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from functools import partial
 from importlib import resources
 from typing import Annotated, Any, Literal
 
@@ -57,6 +58,7 @@ from engagerl.serve.sessions import (
     StepConflict,
     StorageFull,
     Trial,
+    read_trials,
     resolve_config,
 )
 
@@ -361,6 +363,30 @@ def json_bytes(content: Any) -> bytes:
                       separators=(",", ":")).encode("utf-8")
 
 
+async def under_lock(s: Session, read: Callable[[], Any]) -> Any:
+    """``read()`` with the session's lock held, never waiting for it on the event loop: at
+    once when the lock is free, else in a worker thread (a learn holds it while its log line
+    is fsynced, a checkpoint while the snapshot is written), so that a read of one session
+    never stalls the others'."""
+    if s.lock.acquire(blocking=False):
+        try:
+            s.check_alive()
+            return read()
+        finally:
+            s.lock.release()
+
+    def wait() -> Any:
+        with s.lock:
+            s.check_alive()
+            return read()
+
+    return await run_in_threadpool(wait)
+
+
+def _feed_state(s: Session) -> tuple[dict[str, Any], list[Trial]]:
+    return s.summary(), list(s.history)
+
+
 def learn_reply(s: Session, b: LearnBody) -> bytes:
     """Learn one trial of session ``s`` (in a worker thread) and encode the answer."""
     with s.lock:
@@ -504,35 +530,44 @@ def create_app(store: SessionStore, *, token: str | None = None, max_body: int =
 
     async def get_session(request: Request) -> Response:
         s = session_of(request)
-        with s.lock:
-            return JSONResponse(s.details())
+        return JSONResponse(await under_lock(s, s.details))
 
     async def act(request: Request) -> Response:
         _parse(EmptyBody, await read_body(request))
         s = session_of(request)
-        with s.lock:
-            return JSONResponse({"decision": _decision(s), "step": s.step})
+        return JSONResponse(await under_lock(s, lambda: {"decision": _decision(s),
+                                                         "step": s.step}))
 
     async def trials(request: Request) -> Response:
         s = session_of(request)
+        q = request.query_params
+        unknown = sorted(set(q) - {"since", "before", "limit"})
+        if unknown:
+            raise BadRequest(422, f"unknown query parameter {unknown[0]!r}; valid: since, "
+                                  "before, limit")
         try:
-            since = int(request.query_params.get("since", "-1"))
-            limit = int(request.query_params.get("limit", "5000"))
+            since = None if q.get("since") is None else int(q["since"])
+            before = None if q.get("before") is None else int(q["before"])
+            limit = int(q.get("limit", "5000"))
         except ValueError:
-            raise BadRequest(422, "since and limit must be whole numbers") from None
+            raise BadRequest(422, "since, before and limit must be whole numbers") from None
         if not 1 <= limit <= 5000:
             raise BadRequest(422, f"limit={limit} must lie in 1..5000")
+        if since is not None and before is not None:
+            raise BadRequest(422, "give since (the first trials after it) or before (the "
+                                  "last trials before it), not both")
 
         def work() -> dict[str, Any]:
-            with s.lock:
-                return {"id": s.id, "trials": s.trials(since, limit)}
+            with s.lock:  # a moment: the trials in memory and where the log ends
+                history, view = s.trials_source()
+            rows = read_trials(history, view, since=since, before=before, limit=limit)
+            return {"id": s.id, "trials": [t.to_json() for t in rows]}
 
         return JSONResponse(await run_in_threadpool(work))
 
     async def agent_state(request: Request) -> Response:
         s = session_of(request)
-        with s.lock:
-            return JSONResponse(s.agent.state())
+        return JSONResponse(await under_lock(s, lambda: s.agent.state()))
 
     async def checkpoint(request: Request) -> Response:
         _parse(EmptyBody, await read_body(request))
@@ -593,10 +628,13 @@ def create_app(store: SessionStore, *, token: str | None = None, max_body: int =
                     except SessionNotFound as exc:
                         await ws.send_json({"type": "error", "error": str(exc)})
                         continue
-                    with s.lock:
-                        hub.watch(sub, sid)
-                        history = [t.to_json() for t in s.history]  # the latest
-                        summary = s.summary()
+                    hub.watch(sub, sid)  # before the history: no trial falls between
+                    try:
+                        summary, latest = await under_lock(s, partial(_feed_state, s))
+                    except SessionNotFound as exc:
+                        await ws.send_json({"type": "error", "error": str(exc)})
+                        continue
+                    history = [t.to_json() for t in latest]
                     await ws.send_json({"type": "history", "id": sid, "session": summary,
                                         "trials": history})
         except (WebSocketDisconnect, ValueError, RuntimeError):

@@ -7,6 +7,7 @@ the state directory::
     STATE_DIR/sessions/ID/session.json   its configuration (written once, durably)
     STATE_DIR/sessions/ID/log.csv        one line per learned trial (engagerl.sessionlog)
     STATE_DIR/sessions/ID/agent.json     a snapshot of the agent (OnlineAgent.save)
+    STATE_DIR/sessions/ID/snapshot.json  what binds agent.json to this session and its log
 
 The log is the write-ahead record, as in a database: :meth:`Session.learn` appends the trial
 and fsyncs it before it returns, so an acknowledged step is on disk whatever happens next.
@@ -15,6 +16,17 @@ at shutdown) only to shorten the restart: :meth:`SessionStore.open` loads the sn
 learns the logged rewards that follow it, checking that each gives the logged decision, which
 is the decision sequence of the uninterrupted session bit for bit (the agent is deterministic
 given its seed and rewards).
+
+State that cannot be swapped: each log line carries a chain digest of the line before and its
+own cells (:mod:`engagerl.sessionlog`), seeded with the session id; ``snapshot.json`` holds,
+for the snapshot on disk (and the one being written), its session id, its step, the log's
+chain digest at that step and a digest of the agent's state. At start an edited, deleted,
+reordered or cut log line, a log of another session, or an ``agent.json`` that this session
+did not write (another session's copied in, an edited one, an older one) is refused in one
+line naming the file (and the line). The snapshot is written after ``snapshot.json`` names
+it, so a crash between the two leaves the old snapshot, which ``snapshot.json`` still names.
+The restart reads the log once in blocks (to check the chain) and parses only its tail: the
+rows after the snapshot and the last :data:`HISTORY`.
 
 A failed write (a full disk) leaves the session as it was: the log is cut back to its length
 before the trial, the in-memory agent is rebuilt from disk, and :class:`StorageFull` is raised
@@ -26,6 +38,7 @@ from __future__ import annotations
 import contextlib
 import copy
 import errno
+import hashlib
 import json
 import math
 import os
@@ -44,7 +57,7 @@ from engagerl.agent import Decision, OnlineAgent
 from engagerl.errors import UsageError
 from engagerl.headpose.estimator import EngagementEstimator
 from engagerl.io import DirLock, atomic_open, fsync_dir, stale_temp_files
-from engagerl.sessionlog import SessionLog, agent_record, read_session_log
+from engagerl.sessionlog import RECOVER, LogView, SessionLog, agent_record
 from engagerl.task import TaskConfig
 from engagerl.task import reward as task_reward
 
@@ -63,6 +76,10 @@ them, tau1 = 0.4 gives NaN sigma after 1746 steps, 0.49 after 17 628; 0.5 stays 
 STOPPED_FILE = "stopped.json"
 """a stopped session's mark: ``{"format", "step", "reason"}``"""
 STOPPED_FORMAT = "engagerl-serve-stopped"
+SNAPSHOT_FILE = "snapshot.json"
+"""``{"format", "version", "session", "snapshots": [{"step", "chain", "agent", "e_hat"}, ...]}``:
+the snapshot on disk and, while one is being written, the new one first"""
+SNAPSHOT_FORMAT = "engagerl-serve-snapshot"
 
 
 class SessionNotFound(LookupError):
@@ -301,6 +318,9 @@ class Session:
     on_trial: Callable[[Session, Trial], None] | None = None
     stopped: dict[str, Any] | None = None
     """``{"step", "reason"}`` once the session is stopped (``stopped.json``), else None"""
+    bound: dict[str, Any] | None = None
+    """the ``snapshot.json`` entry of the ``agent.json`` on disk (None: there is none)"""
+    deleted: bool = False
 
     # -- the files ---------------------------------------------------------------------
     @property
@@ -314,6 +334,16 @@ class Session:
     @property
     def stopped_path(self) -> Path:
         return self.directory / STOPPED_FILE
+
+    @property
+    def binding_path(self) -> Path:
+        return self.directory / SNAPSHOT_FILE
+
+    def check_alive(self) -> None:
+        """:class:`SessionNotFound` once the session has been deleted (a request that found
+        it just before)."""
+        if self.deleted:
+            raise SessionNotFound(f"no session {self.id!r} (it was deleted)")
 
     @property
     def decision(self) -> Decision:
@@ -337,6 +367,7 @@ class Session:
         durably, take the next decision. Raises :class:`StepConflict` (nothing done) when
         ``expect_step`` is given and is not :attr:`step`; :class:`StorageFull` (nothing
         done) when the log cannot be written."""
+        self.check_alive()
         if self.stopped is not None:
             raise SessionStopped(f"this session was stopped at step {self.stopped['step']}: "
                                  f"{self.stopped['reason']}; it learns no more (GET, trials "
@@ -400,15 +431,29 @@ class Session:
 
     def _restore_agent(self) -> None:
         """Back to the last logged step: the snapshot, then the logged rewards after it."""
-        self.agent = _replay(self.directory, self.config, self.directory.name)[0]
+        self.agent = _restore(self.directory, self.config, self.log)[0]
 
     def checkpoint(self) -> int:
-        """Write the agent snapshot now (atomic, fsynced); returns its step."""
+        """Write the agent snapshot now (atomic, fsynced) and what binds it to this session
+        and its log (``snapshot.json``, written first: it names the new snapshot and the one
+        on disk, so a crash between the two files leaves a pair that loads); returns its
+        step."""
+        self.check_alive()
+        assert self.log.rows == self.step + 1, "the log's last row is the agent's step"
+        e_hat = self.e_hat
+        entry = {"step": self.step, "chain": self.log.digest.decode("ascii"),
+                 "agent": state_digest(self.agent),
+                 "e_hat": e_hat if math.isfinite(e_hat) else None}
+        kept = [entry] + [e for e in (self.bound,) if e is not None and e != entry]
         try:
+            _write_json_durable(self.binding_path, {
+                "format": SNAPSHOT_FORMAT, "version": 1, "session": self.id,
+                "snapshots": kept})
             self.agent.save(self.snapshot_path)
         except OSError as exc:
             raise _storage_error(exc, "the snapshot was not written (the old one is intact)"
                                  ) from exc
+        self.bound = entry
         self.snapshot_step = self.step
         return self.step
 
@@ -440,15 +485,40 @@ class Session:
         out["meta"] = _none_if_nan(self.agent.meta)
         return out
 
-    def trials(self, since: int = -1, limit: int = 5000) -> list[dict[str, Any]]:
-        """Up to ``limit`` logged rows after step ``since`` (default: from row 0), from memory
-        when it holds them, else from the log file."""
-        if self.history and since + 1 >= self.history[0].step:
-            rows = [t for t in self.history if t.step > since]
-        else:
-            rows = [t for t in (Trial.of(r) for r in read_session_log(self.log_path))
-                    if t.step > since]
-        return [t.to_json() for t in rows[:limit]]
+    def trials_source(self) -> tuple[list[Trial], LogView]:
+        """What :func:`read_trials` needs, taken in a moment under :attr:`lock`: the trials
+        in memory and a view of the log as it is now."""
+        self.check_alive()
+        return list(self.history), self.log.view()
+
+
+def read_trials(history: Sequence[Trial], view: LogView, *, since: int | None = None,
+                before: int | None = None, limit: int = 5000) -> list[Trial]:
+    """Up to ``limit`` logged rows: the first ones after step ``since``, or else the last
+    ones before step ``before`` (default: the end of the log), from memory when it holds
+    them, else reading only those rows of the log (row t of a session's log is its step t).
+    Called without the session's lock (``history`` and ``view``: from
+    :meth:`Session.trials_source`)."""
+    end = view.rows
+    if since is not None:
+        start = max(0, since + 1)
+        stop = min(end, start + limit)
+    else:
+        stop = end if before is None else max(0, min(end, before))
+        start = max(0, stop - limit)
+    if start >= stop:
+        return []
+    if history and history[0].step <= start:
+        first = history[0].step
+        return [t for t in history[start - first: stop - first] if start <= t.step < stop]
+    out = []
+    for i, row in enumerate(view.read(start, stop)):
+        try:
+            out.append(Trial.of(row))
+        except ValueError as exc:
+            raise UsageError(f"the session log's line {start + i + 2} is damaged: {exc}"
+                             ) from None
+    return out
 
 
 def _none_if_nan(x: float) -> float | None:
@@ -479,32 +549,107 @@ def _write_json_durable(path: Path, obj: Mapping[str, Any]) -> None:
         fh.write("\n")
 
 
-def _replay(directory: Path, cfg: SessionConfig, sid: str
-            ) -> tuple[OnlineAgent, int, list[dict[str, str]]]:
-    """(agent at the log's last step, the snapshot's step, the log's rows): the snapshot,
-    then each logged reward after it, checked against the logged decision."""
+def state_digest(agent: OnlineAgent) -> str:
+    """A digest of everything the agent's state holds (its JSON, keys sorted): equal for an
+    agent and the one :meth:`OnlineAgent.load` reads back from its snapshot."""
+    text = json.dumps(agent.state(), allow_nan=False, sort_keys=True, separators=(",", ":"))
+    return hashlib.blake2b(text.encode("utf-8"), digest_size=16).hexdigest()
+
+
+def _check_binding(directory: Path, agent: OnlineAgent, log: SessionLog) -> dict[str, Any]:
+    """The ``snapshot.json`` entry of this session's ``agent.json`` (loaded as ``agent``),
+    checked against the session id, the agent's state and the log's chain; one line naming
+    the file (and the log's line) otherwise. A snapshot written before the binding existed
+    (its log row has no chain digest) is accepted as it is."""
+    sid = directory.name
     snap = directory / "agent.json"
-    agent = OnlineAgent.load(snap) if snap.exists() else cfg.new_agent()
+    p = directory / SNAPSHOT_FILE
+    step = agent.step
+    digest = state_digest(agent)
+    if step >= log.rows:
+        raise UsageError(f"{snap}: its step {step} is ahead of its log {log.path} (step "
+                         f"{log.rows - 1}); {RECOVER}")
+    chain = log.digest_at(step).decode("ascii")
+    legacy = {"step": step, "chain": chain, "agent": digest, "e_hat": None}
+    written_chained = log.first_chained is not None and log.first_chained <= step
+    if not p.exists():
+        if written_chained:
+            raise UsageError(f"{snap}: no {SNAPSHOT_FILE} binds it to this session and its log"
+                             f" (it was copied in, or {SNAPSHOT_FILE} was removed); {RECOVER}")
+        return legacy
+    try:
+        d = json.loads(p.read_text(encoding="utf-8"))
+        ok = (isinstance(d, dict) and d.get("format") == SNAPSHOT_FORMAT
+              and d.get("version") == 1 and isinstance(d.get("snapshots"), list)
+              and all(isinstance(e, dict) and isinstance(e.get("step"), int)
+                      and isinstance(e.get("chain"), str) and isinstance(e.get("agent"), str)
+                      for e in d["snapshots"]))
+    except (OSError, ValueError):
+        ok = False
+    if not ok:
+        raise UsageError(f"{p}: not a snapshot binding ({SNAPSHOT_FORMAT!r}, version 1); "
+                         f"{RECOVER}")
+    if d.get("session") != sid:
+        raise UsageError(f"{p}: it binds the snapshot of session {str(d.get('session'))[:40]!r}"
+                         f", not of this one ({sid}): copied from another session; {RECOVER}")
+    entry = next((e for e in d["snapshots"] if e["agent"] == digest), None)
+    if entry is None:
+        if not written_chained and not d["snapshots"]:
+            return legacy
+        raise UsageError(f"{snap}: not a snapshot this session wrote ({p} names others): "
+                         f"another session's copied in, an older one or an edited one; "
+                         f"{RECOVER}")
+    if entry["step"] != step:
+        raise UsageError(f"{snap}: its step {step} is not the step {entry['step']} that {p} "
+                         f"names for it; {RECOVER}")
+    if entry["chain"] != chain:
+        raise UsageError(f"{log.path} line {step + 2}: the log up to this line is not the one "
+                         f"the snapshot {snap} was taken with (a line was edited, deleted or "
+                         f"replaced, or the log is another session's); {RECOVER}")
+    if log.rows > step + 1 and (log.first_chained is None or log.first_chained > step + 1):
+        raise UsageError(f"{log.path} line {step + 3}: the lines after the snapshot have no "
+                         f"chain digest (they were rewritten); {RECOVER}")
+    e = entry.get("e_hat")
+    return {**entry, "e_hat": e if isinstance(e, (int, float)) and math.isfinite(e) else None}
+
+
+def _restore(directory: Path, cfg: SessionConfig, log: SessionLog
+             ) -> tuple[OnlineAgent, dict[str, Any] | None, list[Trial]]:
+    """(agent at the log's last step, the snapshot's binding entry, the trials after the
+    snapshot): the snapshot, checked (:func:`_check_binding`), then each logged reward after
+    it, checked against the logged decision. Reads only the log's rows from the snapshot's
+    step on."""
+    snap = directory / "agent.json"
+    bound = None
+    if snap.exists():
+        agent = OnlineAgent.load(snap)
+        bound = _check_binding(directory, agent, log)
+    else:
+        agent = cfg.new_agent()
     if agent.decision is None:
         agent.act()
     snapshot_step = agent.step
-    log_path = directory / "log.csv"
-    rows = read_session_log(log_path) if log_path.exists() else []
+    log_path = log.path
+    if log.rows <= snapshot_step:
+        raise UsageError(f"{snap}: its step {snapshot_step} is ahead of its log "
+                         f"{log_path} (step {log.rows - 1})")
     trials = []
-    for i, row in enumerate(rows):
+    for i, row in enumerate(log.view().read(snapshot_step, log.rows)):
         try:
             trials.append(Trial.of(row))
         except ValueError as exc:
-            raise UsageError(f"{log_path} line {i + 2}: {exc}: the line is damaged; "
-                             "see docs/robot.md, 'What is durable, and restarts'") from None
-    last = trials[-1].step if trials else 0
-    if last < snapshot_step:
-        raise UsageError(f"{snap}: its step {snapshot_step} is ahead of its log "
-                         f"{log_path} (step {last})")
-    for i, t in enumerate(trials):
-        if t.step <= snapshot_step:
-            continue
-        where = f"{log_path} line {i + 2}"
+            raise UsageError(f"{log_path} line {snapshot_step + i + 2}: {exc}: the line is "
+                             f"damaged; {RECOVER}") from None
+    d0 = agent.decision
+    assert d0 is not None
+    if (trials[0].step, trials[0].action, trials[0].param) != (snapshot_step, d0.action,
+                                                               d0.param):
+        raise UsageError(f"{snap}: its step {snapshot_step} and decision ({d0.action}, "
+                         f"{d0.param!r}) are not those of {log_path} line {snapshot_step + 2} "
+                         f"(step {trials[0].step}, decision ({trials[0].action}, "
+                         f"{trials[0].param!r})): the snapshot is not of this log; {RECOVER}")
+    for i, t in enumerate(trials[1:]):
+        where = f"{log_path} line {snapshot_step + i + 3}"
         if t.step != agent.step + 1:
             raise UsageError(f"{where}: step {t.step} follows step {agent.step}")
         d = agent.learn(t.reward)
@@ -512,7 +657,7 @@ def _replay(directory: Path, cfg: SessionConfig, sid: str
             raise UsageError(f"{where}: replaying step {t.step} gives decision "
                              f"({d.action}, {d.param!r}), the log says ({t.action}, "
                              f"{t.param!r})")
-    return agent, snapshot_step, rows
+    return agent, bound, trials[1:]
 
 
 def _load_session(directory: Path, snapshot_every: int) -> Session:
@@ -523,31 +668,43 @@ def _load_session(directory: Path, snapshot_every: int) -> Session:
     for tmp in stale_temp_files(directory):
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
-    # Open (and so recover: a partial last line is cut) the log before reading it.
-    log = SessionLog(directory / "log.csv")
+    # Open (and so recover: a partial last line is cut; and check the chain) the log first.
+    log = SessionLog(directory / "log.csv", chain_seed=sid)
     try:
         if log.rows == 0:  # row 0: the first decision (a crash may have come before it)
             first = cfg.new_agent()
             first.act()
             log.append(agent_record(first, None, None))
-        agent, snapshot_step, rows = _replay(directory, cfg, sid)
+        agent, bound, after = _restore(directory, cfg, log)
+        view = log.view()
+        start = max(0, view.rows - HISTORY)
+        history: deque[Trial] = deque(maxlen=HISTORY)
+        for i, row in enumerate(view.read(start, view.rows)):
+            try:
+                history.append(Trial.of(row))
+            except ValueError as exc:
+                raise UsageError(f"{log.path} line {start + i + 2}: {exc}: the line is "
+                                 f"damaged; {RECOVER}") from None
+        est = cfg.headpose.estimator() if cfg.headpose is not None else None
+        if est is not None:  # the last logged estimate (e0 if none)
+            e = next((t.e_hat for t in reversed(history) if math.isfinite(t.e_hat)), None)
+            if e is None:
+                e = next((t.e_hat for t in reversed(after) if math.isfinite(t.e_hat)), None)
+            if e is None and bound is not None and bound.get("e_hat") is not None:
+                e = float(bound["e_hat"])  # the estimate at the snapshot
+            if e is None:  # no snapshot, or one written before the binding: further back
+                for row in view.rows_back(start):
+                    if row.get("e_hat"):
+                        e = float(row["e_hat"])
+                        break
+            if e is not None:
+                est.e_hat = e
     except BaseException:
         log.close()
         raise
-    history: deque[Trial] = deque((Trial.of(r) for r in rows), maxlen=HISTORY)
-    est = cfg.headpose.estimator() if cfg.headpose is not None else None
-    if est is not None:
-        estimated = [t.e_hat for t in history if math.isfinite(t.e_hat)]
-        if estimated:
-            est.e_hat = estimated[-1]
-        else:
-            for row in reversed(rows):  # older than the history kept in memory
-                if row.get("e_hat"):
-                    est.e_hat = float(row["e_hat"])
-                    break
     s = Session(id=sid, directory=directory, config=cfg, created=created,
                 agent=agent, estimator=est, log=log, snapshot_every=snapshot_every,
-                snapshot_step=snapshot_step, history=history)
+                snapshot_step=agent.step - len(after), history=history, bound=bound)
     s.stopped = _read_stopped(s)
     bad = agent.nonfinite()
     if bad is not None and s.stopped is None:  # logged by an engagerl without the check
@@ -712,9 +869,14 @@ class SessionStore:
         """Remove a session and its files (a crash midway leaves it whole or gone)."""
         s = self.get(sid)
         with self._guard, s.lock:
+            s.check_alive()  # a second DELETE that found it before the first ended
             trash = self.sessions_dir / f".deleted-{sid}"
-            os.rename(s.directory, trash)
-            fsync_dir(self.sessions_dir)
+            try:
+                os.rename(s.directory, trash)
+                fsync_dir(self.sessions_dir)
+            except OSError as exc:
+                raise _storage_error(exc, "the session was not deleted") from exc
+            s.deleted = True  # a learn waiting for the lock now answers 404
             s.close()
             del self._sessions[sid]
             shutil.rmtree(trash, ignore_errors=True)
