@@ -32,7 +32,8 @@ import hmac
 import ipaddress
 import json
 import math
-from collections.abc import AsyncIterator, Awaitable, Callable, MutableMapping
+import re
+from collections.abc import AsyncIterator, Awaitable, Callable, MutableMapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from functools import partial
@@ -161,11 +162,31 @@ def validation_line(exc: ValidationError, schema: type[BaseModel]) -> str:
     return f"{loc}: {msg}{shown}" if loc else msg
 
 
+def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    d = dict(pairs)
+    if len(d) != len(pairs):
+        seen: set[str] = set()
+        for k, _ in pairs:
+            if k in seen:
+                raise BadRequest(422, f"the key {k[:64]!r} appears twice in an object of the "
+                                      "body: give each field once")
+            seen.add(k)
+    return d
+
+
 def _parse(schema: type[BaseModel], body: bytes) -> Any:
+    """The body validated by ``schema``; 422 with one line for any problem, a key given
+    twice included (JSON parsers disagree on which one wins)."""
     try:
-        return schema.model_validate_json(body or b"{}")
+        m = schema.model_validate_json(body or b"{}")
     except ValidationError as exc:
         raise BadRequest(422, validation_line(exc, schema)) from None
+    # Each key of the object costs at least one ':' outside strings, so a body with as many
+    # ':' as the fields it set holds no key twice (the learn bodies); else look.
+    if body.count(b":") != len(m.model_fields_set):
+        with contextlib.suppress(ValueError, RecursionError):  # pydantic parsed it
+            json.loads(body, object_pairs_hook=_no_duplicates)
+    return m
 
 
 def _finite(x: float) -> float | None:
@@ -321,8 +342,26 @@ class HostCheck:
                                status_code=400)(scope, receive, send)
 
 
-def error_status(exc: BaseException) -> tuple[int, str] | None:
-    """The HTTP status and one-line message of an error a request may meet (None: a bug)."""
+_ABSOLUTE_PATH = re.compile(r"(?<![\w.~-])/(?:[^\s/'\"]+/)+[^\s'\"),;:]*")
+
+
+def public_message(message: str, roots: Sequence[str] = ()) -> str:
+    """``message`` without the server's absolute paths: the state directory ``roots`` named
+    as ``STATE_DIR``, any other absolute path as ``<path>``."""
+    for root in roots:
+        if root and root != "/":
+            message = message.replace(root, "STATE_DIR")
+    return _ABSOLUTE_PATH.sub("<path>", message)
+
+
+def error_status(exc: BaseException, roots: Sequence[str] = ()) -> tuple[int, str] | None:
+    """The HTTP status and one-line message of an error a request may meet (None: a bug);
+    the message names no absolute path of the server (:func:`public_message`)."""
+    err = _error_status(exc)
+    return None if err is None else (err[0], public_message(err[1], roots))
+
+
+def _error_status(exc: BaseException) -> tuple[int, str] | None:
     if isinstance(exc, BadRequest):
         return exc.status, exc.message
     if isinstance(exc, SessionNotFound):
@@ -414,6 +453,7 @@ class LearnRoute:
                  max_body: int) -> None:
         self.app = app
         self.store = store
+        self.roots = state_roots(store)
         self.learners = learners
         self.max_body = max_body
 
@@ -433,7 +473,7 @@ class LearnRoute:
             try:
                 status, data = 200, await self._learn(scope, receive, sid)
             except Exception as exc:
-                err = error_status(exc)
+                err = error_status(exc, self.roots)
                 if err is None:
                     raise
                 status, data = err[0], json_bytes({"error": err[1]})
@@ -582,7 +622,7 @@ def create_app(store: SessionStore, *, token: str | None = None, max_body: int =
     async def delete(request: Request) -> Response:
         sid = request.path_params["sid"]
         store.get(sid)
-        await run_in_threadpool(store.delete, sid)
+        await run_in_threadpool(store.delete, sid)  # 404 if another DELETE came first
         return JSONResponse({"deleted": sid})
 
     async def feed(ws: WebSocket) -> None:
@@ -644,8 +684,10 @@ def create_app(store: SessionStore, *, token: str | None = None, max_body: int =
             hub.watch(sub, None)
             task.cancel()
 
+    roots = state_roots(store)
+
     async def on_error(request: Request, exc: Exception) -> Response:
-        err = error_status(exc)
+        err = error_status(exc, roots)
         if err is None:
             raise exc
         return JSONResponse({"error": err[1]}, status_code=err[0])
@@ -688,6 +730,14 @@ def create_app(store: SessionStore, *, token: str | None = None, max_body: int =
     app.state.hub = hub
     app.state.store = store
     return app
+
+
+def state_roots(store: SessionStore) -> list[str]:
+    """The absolute spellings of the state directory that messages may hold, longest first."""
+    names = {str(store.root.absolute())}
+    with contextlib.suppress(OSError):
+        names.add(str(store.root.resolve()))
+    return sorted(names, key=len, reverse=True)
 
 
 def _trial_event(s: Session, t: Trial) -> dict[str, Any]:
