@@ -33,6 +33,7 @@ import ipaddress
 import json
 import math
 import re
+import time
 from collections.abc import AsyncIterator, Awaitable, Callable, MutableMapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -76,6 +77,17 @@ REWARD_LIMIT = 1e6
 SEED_MAX = 2**63 - 1
 
 Yaw = Annotated[float, Field(ge=-YAW_LIMIT, le=YAW_LIMIT)]
+
+FEEDS_PER_CLIENT = 8
+"""dashboard WebSockets open at once from one client address"""
+FEED_SUBSCRIBES = (2.0, 10)
+"""subscribes per second a dashboard connection may send, and the burst beyond that rate"""
+FEED_BYTES = (1 << 20, 4 << 20)
+"""bytes per second of history (and session lists) a dashboard connection may draw, and the
+burst: a subscribe beyond them waits, and the server reads no more of that connection's
+messages meanwhile"""
+FEED_MESSAGE_MAX = 4096
+"""longest message a dashboard may send (bytes); a longer one closes the connection"""
 
 
 class _Body(BaseModel):
@@ -200,6 +212,26 @@ def _decision(s: Session) -> dict[str, Any]:
 
 # ---------------------------------------------------------------------------
 # The live feed: worker threads publish, the event loop fans out to each WebSocket.
+class Budget:
+    """A token bucket of ``rate`` per second holding at most ``burst``: :meth:`take` spends
+    and, once the bucket is in debt, waits until the debt is repaid. So what a connection
+    draws over any ``T`` seconds is at most ``burst + rate * T`` (plus one reply)."""
+
+    def __init__(self, rate: float, burst: float) -> None:
+        self.rate, self.burst = rate, burst
+        self.tokens = burst
+        self.at = time.monotonic()
+
+    async def take(self, n: float) -> None:
+        now = time.monotonic()
+        self.tokens = min(self.burst, self.tokens + (now - self.at) * self.rate)
+        self.at = now
+        if self.tokens < 0:  # what the last reply overdrew
+            await asyncio.sleep(-self.tokens / self.rate)
+            self.tokens, self.at = 0.0, time.monotonic()
+        self.tokens -= n
+
+
 @dataclass(eq=False)
 class _Subscriber:
     queue: asyncio.Queue[dict[str, Any] | None]
@@ -426,6 +458,11 @@ def _feed_state(s: Session) -> tuple[dict[str, Any], list[Trial]]:
     return s.summary(), list(s.history)
 
 
+def _history_text(sid: str, summary: dict[str, Any], trials: list[Trial]) -> str:
+    return json_bytes({"type": "history", "id": sid, "session": summary,
+                       "trials": [t.to_json() for t in trials]}).decode()
+
+
 def learn_reply(s: Session, b: LearnBody) -> bytes:
     """Learn one trial of session ``s`` (in a worker thread) and encode the answer."""
     with s.lock:
@@ -597,13 +634,13 @@ def create_app(store: SessionStore, *, token: str | None = None, max_body: int =
             raise BadRequest(422, "give since (the first trials after it) or before (the "
                                   "last trials before it), not both")
 
-        def work() -> dict[str, Any]:
+        def work() -> bytes:  # in a worker thread, the JSON included: not on the event loop
             with s.lock:  # a moment: the trials in memory and where the log ends
                 history, view = s.trials_source()
             rows = read_trials(history, view, since=since, before=before, limit=limit)
-            return {"id": s.id, "trials": [t.to_json() for t in rows]}
+            return json_bytes({"id": s.id, "trials": [t.to_json() for t in rows]})
 
-        return JSONResponse(await run_in_threadpool(work))
+        return Response(await run_in_threadpool(work), media_type="application/json")
 
     async def agent_state(request: Request) -> Response:
         s = session_of(request)
@@ -625,6 +662,8 @@ def create_app(store: SessionStore, *, token: str | None = None, max_body: int =
         await run_in_threadpool(store.delete, sid)  # 404 if another DELETE came first
         return JSONResponse({"deleted": sid})
 
+    feeds: dict[str, int] = {}  # client address -> dashboard connections open
+
     async def feed(ws: WebSocket) -> None:
         origin = ws.headers.get("origin")
         if origin is not None and hosts is not None:
@@ -633,6 +672,22 @@ def create_app(store: SessionStore, *, token: str | None = None, max_body: int =
                 await ws.close(code=1008)
                 return
         await ws.accept()
+        client = ws.client.host if ws.client is not None else ""
+        if feeds.get(client, 0) >= FEEDS_PER_CLIENT:
+            with contextlib.suppress(RuntimeError):
+                await ws.send_json({"type": "error", "error": f"this address has "
+                                    f"{FEEDS_PER_CLIENT} dashboards open already: close one"})
+                await ws.close(code=1008)
+            return
+        feeds[client] = feeds.get(client, 0) + 1
+        try:
+            await feed_of(ws)
+        finally:
+            feeds[client] -= 1
+            if not feeds[client]:
+                del feeds[client]
+
+    async def feed_of(ws: WebSocket) -> None:
         if token is not None:
             try:
                 first = json.loads(await asyncio.wait_for(ws.receive_text(), 10.0))
@@ -645,9 +700,13 @@ def create_app(store: SessionStore, *, token: str | None = None, max_body: int =
                     await ws.send_json({"type": "error", "error": "wrong or missing token"})
                     await ws.close(code=1008)
                 return
+        subscribes, volume = Budget(*FEED_SUBSCRIBES), Budget(*FEED_BYTES)
         sub = _Subscriber(asyncio.Queue(maxsize=1000))
         hub.subscribers.add(sub)
-        await ws.send_json({"type": "sessions", "sessions": [s.summary() for s in store]})
+        listing = json_bytes({"type": "sessions",
+                              "sessions": [s.summary() for s in store]}).decode()
+        await volume.take(len(listing))
+        await ws.send_text(listing)
 
         async def sender() -> None:
             while True:
@@ -657,32 +716,52 @@ def create_app(store: SessionStore, *, token: str | None = None, max_body: int =
                     return
                 await ws.send_json(event)
 
-        task = asyncio.create_task(sender())
+        # Subscribes are served one at a time within the budgets; those that arrive
+        # meanwhile are coalesced (only the latest is served), so that the messages a
+        # client sends never pile up work or replies, and its disconnection is seen at once.
+        wanted: list[str] = []
+        wake = asyncio.Event()
+
+        async def historian() -> None:
+            with contextlib.suppress(WebSocketDisconnect, RuntimeError):
+                await serve_subscribes()
+
+        async def serve_subscribes() -> None:
+            while True:
+                await wake.wait()
+                await subscribes.take(1)
+                wake.clear()
+                sid = wanted.pop()
+                try:
+                    s = store.get(sid)
+                    hub.watch(sub, sid)  # before the history: no trial falls between
+                    summary, latest = await under_lock(s, partial(_feed_state, s))
+                except SessionNotFound as exc:
+                    await ws.send_json({"type": "error", "error": str(exc)})
+                    continue
+                reply = await run_in_threadpool(_history_text, sid, summary, latest)
+                await volume.take(len(reply))
+                await ws.send_text(reply)
+
+        tasks = [asyncio.create_task(sender()), asyncio.create_task(historian())]
         try:
             while True:
-                msg = json.loads(await ws.receive_text())
+                text = await ws.receive_text()
+                if len(text) > FEED_MESSAGE_MAX:
+                    await ws.close(code=1009)
+                    return
+                msg = json.loads(text)
                 sid = msg.get("subscribe") if isinstance(msg, dict) else None
                 if isinstance(sid, str):
-                    try:
-                        s = store.get(sid)
-                    except SessionNotFound as exc:
-                        await ws.send_json({"type": "error", "error": str(exc)})
-                        continue
-                    hub.watch(sub, sid)  # before the history: no trial falls between
-                    try:
-                        summary, latest = await under_lock(s, partial(_feed_state, s))
-                    except SessionNotFound as exc:
-                        await ws.send_json({"type": "error", "error": str(exc)})
-                        continue
-                    history = [t.to_json() for t in latest]
-                    await ws.send_json({"type": "history", "id": sid, "session": summary,
-                                        "trials": history})
+                    wanted[:] = [sid]
+                    wake.set()
         except (WebSocketDisconnect, ValueError, RuntimeError):
             pass
         finally:
             hub.subscribers.discard(sub)
             hub.watch(sub, None)
-            task.cancel()
+            for task in tasks:
+                task.cancel()
 
     roots = state_roots(store)
 

@@ -291,8 +291,11 @@ class Trial:
         return cls(**kw)
 
     def to_json(self) -> dict[str, Any]:
-        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-                for k, v in asdict(self).items()}
+        out: dict[str, Any] = {}
+        for k in _TRIAL_FIELDS:  # not dataclasses.asdict, which deep-copies each value
+            v = getattr(self, k)
+            out[k] = None if type(v) is float and not math.isfinite(v) else v
+        return out
 
 
 
