@@ -33,9 +33,12 @@ import hmac
 import ipaddress
 import json
 import math
-from collections.abc import AsyncIterator, Awaitable, Callable, MutableMapping
+import re
+import time
+from collections.abc import AsyncIterator, Awaitable, Callable, MutableMapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, fields
+from functools import partial
 from importlib import resources
 from typing import Annotated, Any, Literal
 
@@ -60,6 +63,7 @@ from engagerl.serve.sessions import (
     StepConflict,
     StorageFull,
     Trial,
+    read_trials,
     resolve_config,
 )
 from engagerl.spec import AgentSpec, field_docs, spec_fields
@@ -77,6 +81,17 @@ REWARD_LIMIT = 1e6
 SEED_MAX = 2**63 - 1
 
 Yaw = Annotated[float, Field(ge=-YAW_LIMIT, le=YAW_LIMIT)]
+
+FEEDS_PER_CLIENT = 8
+"""dashboard WebSockets open at once from one client address"""
+FEED_SUBSCRIBES = (2.0, 10)
+"""subscribes per second a dashboard connection may send, and the burst beyond that rate"""
+FEED_BYTES = (1 << 20, 4 << 20)
+"""bytes per second of history (and session lists) a dashboard connection may draw, and the
+burst: a subscribe beyond them waits, and the server reads no more of that connection's
+messages meanwhile"""
+FEED_MESSAGE_MAX = 4096
+"""longest message a dashboard may send (bytes); a longer one closes the connection"""
 
 
 class _Body(BaseModel):
@@ -201,11 +216,31 @@ def validation_line(exc: ValidationError, schema: type[BaseModel]) -> str:
     return f"{loc}: {msg}{shown}" if loc else msg
 
 
+def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    d = dict(pairs)
+    if len(d) != len(pairs):
+        seen: set[str] = set()
+        for k, _ in pairs:
+            if k in seen:
+                raise BadRequest(422, f"the key {k[:64]!r} appears twice in an object of the "
+                                      "body: give each field once")
+            seen.add(k)
+    return d
+
+
 def _parse(schema: type[BaseModel], body: bytes) -> Any:
+    """The body validated by ``schema``; 422 with one line for any problem, a key given
+    twice included (JSON parsers disagree on which one wins)."""
     try:
-        return schema.model_validate_json(body or b"{}")
+        m = schema.model_validate_json(body or b"{}")
     except ValidationError as exc:
         raise BadRequest(422, validation_line(exc, schema)) from None
+    # Each key of the object costs at least one ':' outside strings, so a body with as many
+    # ':' as the fields it set holds no key twice (the learn bodies); else look.
+    if body.count(b":") != len(m.model_fields_set):
+        with contextlib.suppress(ValueError, RecursionError):  # pydantic parsed it
+            json.loads(body, object_pairs_hook=_no_duplicates)
+    return m
 
 
 def _finite(x: float) -> float | None:
@@ -219,6 +254,26 @@ def _decision(s: Session) -> dict[str, Any]:
 
 # ---------------------------------------------------------------------------
 # The live feed: worker threads publish, the event loop fans out to each WebSocket.
+class Budget:
+    """A token bucket of ``rate`` per second holding at most ``burst``: :meth:`take` spends
+    and, once the bucket is in debt, waits until the debt is repaid. So what a connection
+    draws over any ``T`` seconds is at most ``burst + rate * T`` (plus one reply)."""
+
+    def __init__(self, rate: float, burst: float) -> None:
+        self.rate, self.burst = rate, burst
+        self.tokens = burst
+        self.at = time.monotonic()
+
+    async def take(self, n: float) -> None:
+        now = time.monotonic()
+        self.tokens = min(self.burst, self.tokens + (now - self.at) * self.rate)
+        self.at = now
+        if self.tokens < 0:  # what the last reply overdrew
+            await asyncio.sleep(-self.tokens / self.rate)
+            self.tokens, self.at = 0.0, time.monotonic()
+        self.tokens -= n
+
+
 @dataclass(eq=False)
 class _Subscriber:
     queue: asyncio.Queue[dict[str, Any] | None]
@@ -361,8 +416,26 @@ class HostCheck:
                                status_code=400)(scope, receive, send)
 
 
-def error_status(exc: BaseException) -> tuple[int, str] | None:
-    """The HTTP status and one-line message of an error a request may meet (None: a bug)."""
+_ABSOLUTE_PATH = re.compile(r"(?<![\w.~-])/(?:[^\s/'\"]+/)+[^\s'\"),;:]*")
+
+
+def public_message(message: str, roots: Sequence[str] = ()) -> str:
+    """``message`` without the server's absolute paths: the state directory ``roots`` named
+    as ``STATE_DIR``, any other absolute path as ``<path>``."""
+    for root in roots:
+        if root and root != "/":
+            message = message.replace(root, "STATE_DIR")
+    return _ABSOLUTE_PATH.sub("<path>", message)
+
+
+def error_status(exc: BaseException, roots: Sequence[str] = ()) -> tuple[int, str] | None:
+    """The HTTP status and one-line message of an error a request may meet (None: a bug);
+    the message names no absolute path of the server (:func:`public_message`)."""
+    err = _error_status(exc)
+    return None if err is None else (err[0], public_message(err[1], roots))
+
+
+def _error_status(exc: BaseException) -> tuple[int, str] | None:
     if isinstance(exc, BadRequest):
         return exc.status, exc.message
     if isinstance(exc, SessionNotFound):
@@ -403,6 +476,35 @@ def json_bytes(content: Any) -> bytes:
                       separators=(",", ":")).encode("utf-8")
 
 
+async def under_lock(s: Session, read: Callable[[], Any]) -> Any:
+    """``read()`` with the session's lock held, never waiting for it on the event loop: at
+    once when the lock is free, else in a worker thread (a learn holds it while its log line
+    is fsynced, a checkpoint while the snapshot is written), so that a read of one session
+    never stalls the others'."""
+    if s.lock.acquire(blocking=False):
+        try:
+            s.check_alive()
+            return read()
+        finally:
+            s.lock.release()
+
+    def wait() -> Any:
+        with s.lock:
+            s.check_alive()
+            return read()
+
+    return await run_in_threadpool(wait)
+
+
+def _feed_state(s: Session) -> tuple[dict[str, Any], list[Trial]]:
+    return s.summary(), list(s.history)
+
+
+def _history_text(sid: str, summary: dict[str, Any], trials: list[Trial]) -> str:
+    return json_bytes({"type": "history", "id": sid, "session": summary,
+                       "trials": [t.to_json() for t in trials]}).decode()
+
+
 def learn_reply(s: Session, b: LearnBody) -> bytes:
     """Learn one trial of session ``s`` (in a worker thread) and encode the answer."""
     with s.lock:
@@ -430,6 +532,7 @@ class LearnRoute:
                  max_body: int) -> None:
         self.app = app
         self.store = store
+        self.roots = state_roots(store)
         self.learners = learners
         self.max_body = max_body
 
@@ -449,7 +552,7 @@ class LearnRoute:
             try:
                 status, data = 200, await self._learn(scope, receive, sid)
             except Exception as exc:
-                err = error_status(exc)
+                err = error_status(exc, self.roots)
                 if err is None:
                     raise
                 status, data = err[0], json_bytes({"error": err[1]})
@@ -544,35 +647,44 @@ def create_app(store: SessionStore, *, token: str | None = None, max_body: int =
 
     async def get_session(request: Request) -> Response:
         s = session_of(request)
-        with s.lock:
-            return JSONResponse(s.details())
+        return JSONResponse(await under_lock(s, s.details))
 
     async def act(request: Request) -> Response:
         _parse(EmptyBody, await read_body(request))
         s = session_of(request)
-        with s.lock:
-            return JSONResponse({"decision": _decision(s), "step": s.step})
+        return JSONResponse(await under_lock(s, lambda: {"decision": _decision(s),
+                                                         "step": s.step}))
 
     async def trials(request: Request) -> Response:
         s = session_of(request)
+        q = request.query_params
+        unknown = sorted(set(q) - {"since", "before", "limit"})
+        if unknown:
+            raise BadRequest(422, f"unknown query parameter {unknown[0]!r}; valid: since, "
+                                  "before, limit")
         try:
-            since = int(request.query_params.get("since", "-1"))
-            limit = int(request.query_params.get("limit", "5000"))
+            since = None if q.get("since") is None else int(q["since"])
+            before = None if q.get("before") is None else int(q["before"])
+            limit = int(q.get("limit", "5000"))
         except ValueError:
-            raise BadRequest(422, "since and limit must be whole numbers") from None
+            raise BadRequest(422, "since, before and limit must be whole numbers") from None
         if not 1 <= limit <= 5000:
             raise BadRequest(422, f"limit={limit} must lie in 1..5000")
+        if since is not None and before is not None:
+            raise BadRequest(422, "give since (the first trials after it) or before (the "
+                                  "last trials before it), not both")
 
-        def work() -> dict[str, Any]:
-            with s.lock:
-                return {"id": s.id, "trials": s.trials(since, limit)}
+        def work() -> bytes:  # in a worker thread, the JSON included: not on the event loop
+            with s.lock:  # a moment: the trials in memory and where the log ends
+                history, view = s.trials_source()
+            rows = read_trials(history, view, since=since, before=before, limit=limit)
+            return json_bytes({"id": s.id, "trials": [t.to_json() for t in rows]})
 
-        return JSONResponse(await run_in_threadpool(work))
+        return Response(await run_in_threadpool(work), media_type="application/json")
 
     async def agent_state(request: Request) -> Response:
         s = session_of(request)
-        with s.lock:
-            return JSONResponse(s.agent.state())
+        return JSONResponse(await under_lock(s, lambda: s.agent.state()))
 
     async def checkpoint(request: Request) -> Response:
         _parse(EmptyBody, await read_body(request))
@@ -587,8 +699,10 @@ def create_app(store: SessionStore, *, token: str | None = None, max_body: int =
     async def delete(request: Request) -> Response:
         sid = request.path_params["sid"]
         store.get(sid)
-        await run_in_threadpool(store.delete, sid)
+        await run_in_threadpool(store.delete, sid)  # 404 if another DELETE came first
         return JSONResponse({"deleted": sid})
+
+    feeds: dict[str, int] = {}  # client address -> dashboard connections open
 
     async def feed(ws: WebSocket) -> None:
         origin = ws.headers.get("origin")
@@ -598,6 +712,22 @@ def create_app(store: SessionStore, *, token: str | None = None, max_body: int =
                 await ws.close(code=1008)
                 return
         await ws.accept()
+        client = ws.client.host if ws.client is not None else ""
+        if feeds.get(client, 0) >= FEEDS_PER_CLIENT:
+            with contextlib.suppress(RuntimeError):
+                await ws.send_json({"type": "error", "error": f"this address has "
+                                    f"{FEEDS_PER_CLIENT} dashboards open already: close one"})
+                await ws.close(code=1008)
+            return
+        feeds[client] = feeds.get(client, 0) + 1
+        try:
+            await feed_of(ws)
+        finally:
+            feeds[client] -= 1
+            if not feeds[client]:
+                del feeds[client]
+
+    async def feed_of(ws: WebSocket) -> None:
         if token is not None:
             try:
                 first = json.loads(await asyncio.wait_for(ws.receive_text(), 10.0))
@@ -610,9 +740,13 @@ def create_app(store: SessionStore, *, token: str | None = None, max_body: int =
                     await ws.send_json({"type": "error", "error": "wrong or missing token"})
                     await ws.close(code=1008)
                 return
+        subscribes, volume = Budget(*FEED_SUBSCRIBES), Budget(*FEED_BYTES)
         sub = _Subscriber(asyncio.Queue(maxsize=1000))
         hub.subscribers.add(sub)
-        await ws.send_json({"type": "sessions", "sessions": [s.summary() for s in store]})
+        listing = json_bytes({"type": "sessions",
+                              "sessions": [s.summary() for s in store]}).decode()
+        await volume.take(len(listing))
+        await ws.send_text(listing)
 
         async def sender() -> None:
             while True:
@@ -622,32 +756,57 @@ def create_app(store: SessionStore, *, token: str | None = None, max_body: int =
                     return
                 await ws.send_json(event)
 
-        task = asyncio.create_task(sender())
+        # Subscribes are served one at a time within the budgets; those that arrive
+        # meanwhile are coalesced (only the latest is served), so that the messages a
+        # client sends never pile up work or replies, and its disconnection is seen at once.
+        wanted: list[str] = []
+        wake = asyncio.Event()
+
+        async def historian() -> None:
+            with contextlib.suppress(WebSocketDisconnect, RuntimeError):
+                await serve_subscribes()
+
+        async def serve_subscribes() -> None:
+            while True:
+                await wake.wait()
+                await subscribes.take(1)
+                wake.clear()
+                sid = wanted.pop()
+                try:
+                    s = store.get(sid)
+                    hub.watch(sub, sid)  # before the history: no trial falls between
+                    summary, latest = await under_lock(s, partial(_feed_state, s))
+                except SessionNotFound as exc:
+                    await ws.send_json({"type": "error", "error": str(exc)})
+                    continue
+                reply = await run_in_threadpool(_history_text, sid, summary, latest)
+                await volume.take(len(reply))
+                await ws.send_text(reply)
+
+        tasks = [asyncio.create_task(sender()), asyncio.create_task(historian())]
         try:
             while True:
-                msg = json.loads(await ws.receive_text())
+                text = await ws.receive_text()
+                if len(text) > FEED_MESSAGE_MAX:
+                    await ws.close(code=1009)
+                    return
+                msg = json.loads(text)
                 sid = msg.get("subscribe") if isinstance(msg, dict) else None
                 if isinstance(sid, str):
-                    try:
-                        s = store.get(sid)
-                    except SessionNotFound as exc:
-                        await ws.send_json({"type": "error", "error": str(exc)})
-                        continue
-                    with s.lock:
-                        hub.watch(sub, sid)
-                        history = [t.to_json() for t in s.history]  # the latest
-                        summary = s.summary()
-                    await ws.send_json({"type": "history", "id": sid, "session": summary,
-                                        "trials": history})
+                    wanted[:] = [sid]
+                    wake.set()
         except (WebSocketDisconnect, ValueError, RuntimeError):
             pass
         finally:
             hub.subscribers.discard(sub)
             hub.watch(sub, None)
-            task.cancel()
+            for task in tasks:
+                task.cancel()
+
+    roots = state_roots(store)
 
     async def on_error(request: Request, exc: Exception) -> Response:
-        err = error_status(exc)
+        err = error_status(exc, roots)
         if err is None:
             raise exc
         return JSONResponse({"error": err[1]}, status_code=err[0])
@@ -690,6 +849,14 @@ def create_app(store: SessionStore, *, token: str | None = None, max_body: int =
     app.state.hub = hub
     app.state.store = store
     return app
+
+
+def state_roots(store: SessionStore) -> list[str]:
+    """The absolute spellings of the state directory that messages may hold, longest first."""
+    names = {str(store.root.absolute())}
+    with contextlib.suppress(OSError):
+        names.add(str(store.root.resolve()))
+    return sorted(names, key=len, reverse=True)
 
 
 def _trial_event(s: Session, t: Trial) -> dict[str, Any]:
