@@ -17,6 +17,7 @@ import signal
 import sys
 import threading
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import NoReturn
 
 import numpy as np
@@ -50,21 +51,25 @@ class Parser(argparse.ArgumentParser):
         raise CommandLineError(self.prog, message)
 
 
-def _model_args(p: argparse.ArgumentParser) -> None:
+def _model_args(p: argparse.ArgumentParser, *, from_session: bool = False) -> None:
+    """The model's arguments; ``from_session``: none is required and a flag left out is
+    None, not False (``replay --session`` takes what is not given from the session)."""
     from engagerl.models import MODELS, PRESETS
 
-    p.add_argument("--model", required=True, metavar="NAME",
-                   help=f"one of: {', '.join(MODELS)}")
-    p.add_argument("--preset", default="default", metavar="NAME",
+    unset = None if from_session else False
+    p.add_argument("--model", required=not from_session, metavar="NAME",
+                   help=f"one of: {', '.join(MODELS)}"
+                        + (" (with --session: the session's)" if from_session else ""))
+    p.add_argument("--preset", default=None, metavar="NAME",
                    help=f"parameter preset: {', '.join(PRESETS)} (default: default)")
     p.add_argument("--params", default=None, metavar="K=V,...",
                    help="parameter overrides, e.g. gamma=0.9,tau1=20")
     p.add_argument("--task", default=None, metavar="K=V,...",
                    help="task setting overrides, e.g. blocks=3,sampling=continuous,"
                         "schedule=6:-50/2:50")
-    p.add_argument("--cacla", action="store_true",
+    p.add_argument("--cacla", action="store_true", default=unset,
                    help="actor learns only on delta > 0 (CACLA) instead of every delta")
-    p.add_argument("--sigma-trend", action="store_true",
+    p.add_argument("--sigma-trend", action="store_true", default=unset,
                    help="models meta, meta-2: sigma from the reward trend mu (r_short - r_long), "
                         "the seed paper's Eq. 8 as printed, instead of the TCDS code's m1")
 
@@ -76,15 +81,15 @@ def resolve(args: argparse.Namespace):
     from engagerl.task import TaskConfig, task_setting_names
 
     model = get_model(args.model)
-    params = preset_params(model.name, args.preset)
+    params = preset_params(model.name, args.preset or "default")
     overrides = {k: to_float(k, v) for k, v in parse_kv(args.params, DEFAULTS,
                                                           "parameter").items()}
     check_params(overrides, model)
     params.update(overrides)
     task = TaskConfig().with_overrides(parse_kv(args.task, tuple(task_setting_names()),
                                                 "task setting"))
-    return model.name, params, task, AgentOptions(cacla=args.cacla,
-                                                  sigma_trend=args.sigma_trend)
+    return model.name, params, task, AgentOptions(cacla=bool(args.cacla),
+                                                  sigma_trend=bool(args.sigma_trend))
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -113,7 +118,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summary))
     else:
-        print(f"model {name} (preset {args.preset}), {args.runs} runs x {res.steps} steps, "
+        print(f"model {name} (preset {args.preset or 'default'}), {args.runs} runs x "
+              f"{res.steps} steps, "
               f"seed {seed}")
         print(f"  engagement  {summary['mean_engagement']:.4f} +- {summary['std_engagement']:.4f}"
               "  (mean +- std over runs of each run's mean)")
@@ -126,16 +132,89 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_replay(args: argparse.Namespace) -> int:
     from engagerl.io import check_input_file, check_output_file
-    from engagerl.replay import replay_file
+    from engagerl.replay import check_settings, replay_file, session_of_log, session_settings
 
-    name, params, task, agent = resolve(args)
-    check_input_file(args.log, what="--log")
-    check_output_file(args.out, inputs=[args.log])
-    info = replay_file(name, params, args.log, args.out, task=task, agent=agent)
-    print(f"replayed {info['steps']} steps of {args.log} with model {name}: "
+    if args.session is not None:
+        # The session's own settings; what the command line gives must agree with them.
+        spec = session_settings(args.session)
+        check_settings(spec, _given_settings(args, spec.task()), args.session,
+                       hint="leave it out to replay with the session's own settings")
+        log = args.log if args.log is not None else str(Path(args.session) / "log.csv")
+        name, params, task, agent = _session_replay(spec, args)
+        source = f" (the settings of the session in {args.session})"
+    else:
+        if args.model is None or args.log is None:
+            raise UsageError("give --model NAME and --log FILE.csv, or --session DIR (a served "
+                             "session's directory, whose settings and log it replays)")
+        log = args.log
+        name, params, task, agent = resolve(args)
+        home = session_of_log(log)
+        if home is not None:  # a served session's log: it replays only with its settings
+            check_settings(session_settings(home), _replay_settings(name, params, task, agent),
+                           home, hint=f"replay it with --session {home}, which takes the "
+                                      "session's settings")
+        source = ""
+    check_input_file(log, what="--log")
+    check_output_file(args.out, inputs=[log])
+    info = replay_file(name, params, log, args.out, task=task, agent=agent)
+    print(f"replayed {info['steps']} steps of {log} with model {name}{source}: "
           f"log-likelihood actions {info['ll_action']:.4f}, parameters {info['ll_param']:.4f}; "
           f"trace written to {args.out}")
     return 0
+
+
+def _given_settings(args: argparse.Namespace, base) -> dict[str, object]:
+    """The settings the command line gives explicitly (name -> value, the names of
+    :func:`engagerl.replay.session_values`): those ``replay --session`` checks. ``--task``
+    is read over ``base``, the session's task."""
+    from engagerl.models import DEFAULTS, get_model, parse_kv, to_float
+    from engagerl.spec import ACTION_SPACE
+    from engagerl.task import task_setting_names
+
+    given: dict[str, object] = {}
+    if args.model is not None:
+        given["model"] = get_model(args.model).name
+    if args.preset is not None:
+        given["preset"] = args.preset
+    given.update({k: to_float(k, v) for k, v in parse_kv(args.params, DEFAULTS,
+                                                          "parameter").items()})
+    task_given = parse_kv(args.task, tuple(task_setting_names()), "task setting")
+    task = base.with_overrides(task_given)
+    given.update({k: getattr(task, k) for k in task_given if k in ACTION_SPACE})
+    for flag in ("cacla", "sigma_trend"):
+        if getattr(args, flag) is not None:
+            given[flag] = bool(getattr(args, flag))
+    return given
+
+
+def _replay_settings(name: str, params: dict[str, float], task, agent) -> dict[str, object]:
+    """Every setting a replay of ``--log`` runs with (the names of
+    :func:`engagerl.replay.session_values`; the preset only through the parameters)."""
+    from engagerl.engine import TCDS_FEATURES
+    from engagerl.spec import ACTION_SPACE
+
+    out: dict[str, object] = {"model": name, **params}
+    out.update({n: getattr(task, n) for n in ACTION_SPACE})
+    out.update(cacla=agent.cacla, sigma_trend=agent.sigma_trend,
+               sigma2q_init=agent.sigma2q_init,
+               n_features=None if tuple(agent.features) == TCDS_FEATURES else
+               len(agent.features))
+    return out
+
+
+def _session_replay(spec, args: argparse.Namespace):
+    """(model, params, task, agent options) of ``replay --session``: the spec's (its action
+    space and options), with the task settings that do not enter a replay (the schedule,
+    the engagement dynamics) from ``--task`` if given (its action space agrees: checked)."""
+    from engagerl.models import parse_kv
+    from engagerl.replay import spec_settings
+    from engagerl.task import task_setting_names
+
+    name, params, task, agent = spec_settings(spec)
+    given = parse_kv(args.task, tuple(task_setting_names()), "task setting")
+    if given:
+        task = task.with_overrides(given)
+    return name, params, task, agent
 
 
 def _int_list(text: str, what: str) -> list[int]:
@@ -199,9 +278,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(handler=cmd_run)
 
     p = sub.add_parser("replay", help="drive a model with a recorded interaction (model fitting)")
-    _model_args(p)
-    p.add_argument("--log", required=True, metavar="FILE.csv",
-                   help="recorded steps with columns prev_action (1..6), prev_param, reward")
+    _model_args(p, from_session=True)
+    p.add_argument("--session", default=None, metavar="DIR",
+                   help="a served session's directory (STATE_DIR/sessions/ID): its model, "
+                        "parameters and settings from its session.json, its log.csv replayed; "
+                        "settings given beside it must agree with the session's")
+    p.add_argument("--log", default=None, metavar="FILE.csv",
+                   help="recorded steps with columns prev_action (1..6), prev_param, reward "
+                        "(with --session: its log.csv)")
     p.add_argument("--out", required=True, metavar="TRACE.csv", help="internal trace to write")
     p.set_defaults(handler=cmd_replay)
 

@@ -1,18 +1,37 @@
-"""Replay a recorded interaction through a model (for fitting models to recorded data)."""
+"""Replay a recorded interaction through a model (for fitting models to recorded data).
+
+A served session's directory (``engagerl serve``: ``STATE_DIR/sessions/ID``) carries its own
+settings: :func:`session_settings` reads them from its ``session.json`` (the agent's
+:class:`~engagerl.spec.AgentSpec`), :func:`spec_settings` turns them into a replay's model,
+parameters, task and options, which then equal the served agent's bit for bit (the replay
+runs the agent's own compiled step; ``tests/test_replay_session.py``). Settings given beside
+a session are checked against it by :func:`check_settings`: one that contradicts it is
+refused, naming it.
+"""
 
 from __future__ import annotations
 
 import csv
+import dataclasses
+import json
 import math
+from collections.abc import Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from engagerl.engine import REPLAY_COLUMNS, AgentOptions, replay_log
+from engagerl.engine import REPLAY_COLUMNS, TCDS_FEATURES, AgentOptions, replay_log
 from engagerl.errors import UsageError
 from engagerl.io import iter_text_lines, write_csv_atomic
 from engagerl.limits import REWARD_LIMIT
 from engagerl.task import TaskConfig
+
+if TYPE_CHECKING:
+    from engagerl.spec import AgentSpec
+
+SESSION_FILE = "session.json"
+SESSION_LOG = "log.csv"
 
 REQUIRED = ("prev_action", "prev_param", "reward")
 
@@ -123,3 +142,89 @@ def ll_optimal_action(model: str, params: dict[str, float], trace: dict[str, np.
         pa = np.stack([rp[f"pa{j}"] for j in range(1, task.n_actions + 1)], axis=1)
         out[i] = np.sum(np.log(np.maximum(pa[rows_idx, opt], floor)))
     return out
+
+
+# -- a served session's own settings ------------------------------------------------------
+def session_settings(directory: str | Path) -> AgentSpec:
+    """The agent spec of the served session in ``directory`` (its ``session.json``); one
+    line when the directory is not a session's or its file is damaged."""
+    from engagerl.serve.sessions import _read_session_file  # no web code: the core's
+
+    d = Path(directory)
+    if not d.is_dir():
+        raise UsageError(f"--session {str(d)!r} is not a directory; give a served session's "
+                         "directory, STATE_DIR/sessions/ID")
+    if not (d / SESSION_FILE).is_file():
+        raise UsageError(f"--session {str(d)!r} holds no {SESSION_FILE}: give a served "
+                         "session's directory, STATE_DIR/sessions/ID")
+    cfg, _ = _read_session_file(d / SESSION_FILE)
+    return cfg.agent
+
+
+def session_of_log(log: str | Path) -> Path | None:
+    """The directory of the served session whose log ``log`` is (its ``log.csv``, beside a
+    ``session.json`` of ``engagerl serve``'s format), or None for any other log (a robot's
+    own, ``engagerl scene``'s ``trials.csv`` beside its own ``session.json``)."""
+    from engagerl.serve.sessions import SESSION_FORMAT
+
+    p = Path(log)
+    meta = p.parent / SESSION_FILE
+    if p.name != SESSION_LOG or not meta.is_file():
+        return None
+    try:
+        head = json.loads(meta.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if isinstance(head, dict) and head.get("format") == SESSION_FORMAT:
+        return p.parent
+    return None
+
+
+def default_features(spec: AgentSpec) -> tuple[float, ...]:
+    """The state features every step of a served session has (``OnlineAgent``'s default:
+    the TCDS state, or ones for a spec with ``n_features``)."""
+    return TCDS_FEATURES if spec.n_features is None else (1.0,) * spec.n_features
+
+
+def spec_settings(spec: AgentSpec) -> tuple[str, dict[str, float], TaskConfig, AgentOptions]:
+    """(model, every parameter, task, options) of a replay that recomputes the agent of
+    ``spec``: its action space (``AgentSpec.task``: n_actions, sampling, param range, grid
+    step; the schedule does not enter a replay, whose rewards are the log's), its learners'
+    options (cacla, sigma2q_init, sigma_trend) and its state features."""
+    agent = dataclasses.replace(spec.options(), features=default_features(spec))
+    return spec.model, spec.full_params(), spec.task(), agent
+
+
+def session_values(spec: AgentSpec) -> dict[str, object]:
+    """Every setting of a replay of ``spec`` by name, as :func:`check_settings` compares
+    them: model, preset, each parameter, the action space, the options, n_features."""
+    from engagerl.spec import ACTION_SPACE
+
+    out: dict[str, object] = {"model": spec.model, "preset": spec.preset}
+    out.update(spec.full_params())
+    out.update({n: getattr(spec, n) for n in ACTION_SPACE})
+    out.update(cacla=spec.cacla, sigma_trend=spec.sigma_trend, sigma2q_init=spec.sigma2q_init,
+               n_features=spec.n_features)
+    return out
+
+
+def check_settings(spec: AgentSpec, given: Mapping[str, object], where: str | Path, *,
+                   hint: str) -> None:
+    """Refuse, in one line naming it, the first setting of ``given`` (name -> value, the
+    names of :func:`session_values`) that differs from the session's in ``where``."""
+    own = session_values(spec)
+    for name, value in given.items():
+        if name in own and own[name] != value:
+            raise UsageError(f"{name}={_shown(value)} contradicts the session in {str(where)!r}, "
+                             f"whose {name} is {_shown(own[name])} (its {SESSION_FILE}); "
+                             f"{hint}")
+
+
+def _shown(x: object) -> str:
+    if isinstance(x, bool):
+        return "true" if x else "false"
+    if x is None:
+        return "null"
+    if isinstance(x, float):
+        return repr(x)
+    return str(x)
