@@ -1,6 +1,7 @@
 """The clients of docs/robot.md against a real `engagerl serve`: engagerl.serve.client (Python 3,
-and copied alone under the oldest Python it claims), and the NAOqi snippet run by a real
-Python 2.7 and by Python 3, each giving the decisions of OnlineAgent fed the same input."""
+and copied alone under the oldest Python it claims), and the NAOqi program run by a real
+Python 2.7 and by Python 3 on a stand-in `naoqi` module, each giving the decisions of
+OnlineAgent fed the same input."""
 
 from __future__ import annotations
 
@@ -115,29 +116,123 @@ def naoqi_snippet() -> str:
     return m.group(1)
 
 
+FAKE_NAOQI = '''# A stand-in for NAOqi's Python SDK: ALMemory plays back head angles, trial by
+# trial (a trial starts with each pointing gesture; an empty trial: no one visible), ALMotion
+# records its calls; all written to calls.json at exit.
+import atexit, json, os
+_D = os.environ["FAKE_NAOQI"]
+_TRIALS = json.load(open(os.path.join(_D, "trials.json")))
+_REST = [1.4, -0.2, 0.4]
+_S = {"trial": -1, "k": 0, "calls": []}
+atexit.register(lambda: json.dump(_S["calls"], open(os.path.join(_D, "calls.json"), "w")))
+
+
+class _Memory(object):
+    def getData(self, key):
+        samples = _TRIALS[_S["trial"]]
+        if key == "PeoplePerception/VisiblePeopleList":
+            return [4] if samples else []
+        if key == "PeoplePerception/Person/4/HeadAngles":
+            yaw = samples[_S["k"]]
+            _S["k"] += 1
+            return [yaw, 0.05, 0.0]
+        raise RuntimeError("ALMemory: no key " + key)
+
+
+class _Motion(object):
+    def wakeUp(self):
+        _S["calls"].append(["wakeUp"])
+
+    def rest(self):
+        _S["calls"].append(["rest"])
+
+    def angleInterpolationWithSpeed(self, names, angles, speed):
+        if list(angles) != _REST:
+            _S["trial"] += 1
+            _S["k"] = 0
+        _S["calls"].append(["move", list(names), list(angles), speed])
+
+
+def ALProxy(name, ip, port):
+    return {"ALMemory": _Memory, "ALMotion": _Motion}[name]()
+'''
+CUBE_YAW = {1: -50.0, 2: -30.0, 3: -10.0, 4: 10.0, 5: 30.0, 6: 50.0}  # the program's
+
+
+def run_naoqi_program(exe: str, tmp_path: Path, url: str, trials: list[list[float]],
+                      **env_extra: str) -> subprocess.CompletedProcess:
+    (tmp_path / "naoqi.py").write_text(FAKE_NAOQI)
+    (tmp_path / "robot.py").write_text(naoqi_snippet())
+    (tmp_path / "trials.json").write_text(json.dumps(trials))
+    env = {**os.environ, "ENGAGERL_SERVER": url, "FAKE_NAOQI": str(tmp_path),
+           "PYTHONPATH": str(tmp_path), "SAMPLE_PERIOD": "0", **env_extra}
+    return subprocess.run([exe, str(tmp_path / "robot.py")], capture_output=True, text=True,
+                          env=env, timeout=60, cwd=tmp_path)
+
+
 @pytest.mark.parametrize("version", ["2.7", "3"])
-def test_naoqi_snippet_runs(server, version):
+def test_naoqi_program_runs(server, version, tmp_path):
+    """The whole NAOqi program of docs/robot.md on a stand-in NAOqi: its decisions are the
+    agent's fed the yaws it read from HeadAngles, its gesture speeds the mapped parameter
+    within the limits, a trial without a face done again and not learned."""
+    import math
+
     exe = sys.executable if version == "3" else find_python(version)
     if exe is None:
         pytest.skip(f"no Python {version} interpreter here")
     rng = np.random.default_rng(4)
-    trials = [(np.round(rng.normal(2.0, 3.0, 5), 3).tolist(), 0.0) for _ in range(8)]
-    prelude = ("import json\n"
-               f"TRIALS = {json.dumps([y for y, _ in trials])}\n"
-               "N_TRIALS = len(TRIALS)\n"
-               "CUBE_YAW = dict((a, 0.0) for a in range(1, 7))\n"
-               "DECISIONS = []\n"
-               "def run_trial(action, param):\n"
-               "    DECISIONS.append({'action': action, 'param': param})\n"
-               "    return TRIALS[len(DECISIONS) - 1]\n")
-    epilogue = "\nDECISIONS.append(decision)\nprint(json.dumps(DECISIONS))\n"
-    code = prelude + naoqi_snippet().replace("\"seed\": 7", "\"seed\": 9") + epilogue
-    env = {**os.environ, "ENGAGERL_SERVER": server.url}
-    env.pop("PYTHONPATH", None)
-    out = subprocess.run([exe, "-c", code], capture_output=True, text=True, env=env,
-                         timeout=60)
+    degrees = [np.round(rng.normal(5.0, 8.0, 5), 3).tolist() for _ in range(8)]
+    radians = [[math.radians(y) for y in t] for t in degrees]
+    played = radians[:3] + [[]] + radians[3:]  # the 4th trial: nobody visible
+    label = f"naoqi-{version}"
+    out = run_naoqi_program(exe, tmp_path, server.url, played, N_TRIALS="8", SAMPLES="5",
+                            PARTICIPANT=label)
     assert out.returncode == 0, out.stderr
-    assert json.loads(out.stdout) == headpose_reference(9, trials)
+    sid = next(x["id"] for x in server.call("GET", "/sessions")[1]["sessions"]
+               if x["label"] == label)
+    rows = server.call("GET", f"/sessions/{sid}/trials")[1]["trials"]
+    assert [r["step"] for r in rows] == list(range(9))
+    # the reference: the agent and estimator fed the yaws the program read
+    est = EngagementEstimator.from_task(TaskConfig())
+    agent = OnlineAgent("meta", preset="tcds-best", seed=7)
+    d = agent.act()
+    want = [(d.action, d.param)]
+    for t in radians:
+        e_prev = est.e_hat
+        e = est.update([math.degrees(y) for y in t], CUBE_YAW[d.action])
+        d = agent.learn(float(task_reward(e, e_prev, 0.7, 0.0, 10.0)))
+        want.append((d.action, d.param))
+    assert [(r["action"], r["param"]) for r in rows] == want
+    calls = json.loads((tmp_path / "calls.json").read_text())
+    points = [c for c in calls if c[0] == "move" and c[2] != [1.4, -0.2, 0.4]]
+    assert len(points) == 9  # 8 learned trials and the one without a face, done again
+    executed = want[:3] + [want[3]] + want[3:8]
+    for (_, names, angles, speed), (action, param) in zip(points, executed, strict=True):
+        assert names == ["RShoulderPitch", "RShoulderRoll", "RElbowRoll"]
+        assert angles == pytest.approx([0.2, 0.6 - 0.3 * action, 0.1])  # its cube's pose
+        expected = min(0.5, max(0.05, 0.05 + (param + 100.0) / 200.0 * 0.45))
+        assert speed == pytest.approx(expected, abs=1e-12) and 0.05 <= speed <= 0.5
+
+
+@pytest.mark.parametrize("version", ["2.7", "3"])
+def test_naoqi_program_without_a_server_stops_the_robot(version, tmp_path):
+    """No server: URLError retried with backoff, then the robot at rest, exit 3, one line."""
+    import socket
+    import time
+
+    exe = sys.executable if version == "3" else find_python(version)
+    if exe is None:
+        pytest.skip(f"no Python {version} interpreter here")
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    t0 = time.monotonic()
+    out = run_naoqi_program(exe, tmp_path, f"http://127.0.0.1:{port}", [[]],
+                            ENGAGERL_TRIES="2")
+    assert out.returncode == 3, out.stderr
+    assert "no answer after 1 tries" in out.stderr and len(out.stderr.strip().splitlines()) == 1
+    assert time.monotonic() - t0 < 30
+    assert json.loads((tmp_path / "calls.json").read_text())[-1] == ["rest"]
 
 
 def test_public_address_with_token_file(tmp_path):
