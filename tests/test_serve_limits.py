@@ -195,17 +195,19 @@ def serve_under(tmp_path: Path, soft: int, hard: int, *args: str) -> subprocess.
 
 
 def test_file_budget_checked_at_start(tmp_path):
-    """Under a 256-file hard limit the defaults (1000 sessions, 1000 connections) are refused
-    in one line; limits that fit start; a soft limit below what is needed is raised."""
+    """Under a 256-file hard limit the defaults (1000 connections, 64 open logs) are refused
+    in one line; limits that fit start, whatever --max-sessions (the sessions' logs are
+    pooled, not one open file each); a soft limit below what is needed is raised."""
     p = serve_under(tmp_path, 256, 256)
     out, err = p.communicate(timeout=120)
     assert p.returncode == 2, err
     assert err.count("\n") == 1 and "open-file limit (256, RLIMIT_NOFILE) cannot hold " \
-        "--max-sessions 1000 (a log each) + --max-connections 1000" in err
-    assert "ulimit -n 2064" in err
-    for soft, hard, args, want in [(256, 256, ("--max-sessions", "90", "--max-connections",
-                                               "100"), 256),
-                                   (256, 4096, (), 2064)]:
+        "--max-connections 1000 + --max-open-logs 64 + 64 for the server" in err
+    assert "ulimit -n 1128" in err
+    for soft, hard, args, want in [(256, 256, ("--max-sessions", "100000",
+                                               "--max-connections", "100"), 256),
+                                   (256, 4096, (), 1128),
+                                   (256, 4096, ("--max-open-logs", "500"), 1564)]:
         p = serve_under(tmp_path, soft, hard, *args)
         try:
             assert p.stdout is not None
@@ -216,3 +218,66 @@ def test_file_budget_checked_at_start(tmp_path):
         finally:
             p.kill()
             p.communicate(timeout=30)
+
+
+MANY = 400
+STEPS = 3
+
+
+def test_more_sessions_than_the_file_limit_learn_and_restart_intact(tmp_path):
+    """400 sessions under a 256-file limit, each created and learning 3 steps through HTTP
+    on loopback (4 clients at once): every learn answered 200, the server's descriptors far
+    below the limit; after a kill -9 the server starts again under the same limit (every
+    log's chain checked), each session at step 3, and each log holds exactly the rewards
+    acknowledged."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from engagerl.sessionlog import SessionLog, read_session_log
+
+    state = tmp_path / "state"
+    args = ("--max-sessions", "500", "--max-connections", "100", "--snapshot-every", "0")
+    srv = Server(state, *args, preexec_fn=file_limit(256))
+    acked: dict[str, list[float]] = {}
+    peak = [0]
+
+    def session(i: int) -> tuple[str, list[float]]:
+        status, out = srv.call("POST", "/sessions", {"model": "meta", "seed": i}, timeout=30)
+        assert status == 201, out
+        sid, rewards = out["id"], []
+        for k in range(STEPS):
+            r = round(0.01 * (i % 100) - 0.3 * k, 6)
+            status, out = srv.call("POST", f"/sessions/{sid}/learn",
+                                   {"reward": r, "step": k}, timeout=30)
+            assert status == 200, out
+            rewards.append(r)
+        if i % 20 == 0:
+            peak[0] = max(peak[0], open_fds(srv.proc.pid))
+        return sid, rewards
+
+    t0 = time.monotonic()
+    try:
+        with ThreadPoolExecutor(4) as pool:
+            for sid, rewards in pool.map(session, range(MANY)):
+                acked[sid] = rewards
+        assert time.monotonic() - t0 < 240
+        assert len(acked) == MANY
+        assert peak[0] < 64 + 100, peak[0]  # the open logs, not one per session
+    finally:
+        srv.kill()
+    srv = Server(state, *args, preexec_fn=file_limit(256))
+    try:
+        status, out = srv.call("GET", "/sessions")
+        assert status == 200 and len(out["sessions"]) == MANY, out
+        assert {s["id"]: s["step"] for s in out["sessions"]} == dict.fromkeys(acked, STEPS)
+        sid = next(iter(acked))  # and it learns on after the restart
+        status, out = srv.call("POST", f"/sessions/{sid}/learn", {"reward": 0.5, "step": 3})
+        assert status == 200, out
+        acked[sid].append(0.5)
+    finally:
+        srv.kill()
+    for sid, rewards in acked.items():
+        log_path = state / "sessions" / sid / "log.csv"
+        log = SessionLog(log_path, chain_seed=sid)  # checks every line's chain
+        assert log.rows == len(rewards) + 1 and log.recovered_bytes == 0
+        log.close()
+        assert [float(r["reward"]) for r in read_session_log(log_path)[1:]] == rewards

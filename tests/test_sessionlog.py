@@ -23,6 +23,7 @@ from engagerl.cli import main
 from engagerl.errors import UsageError
 from engagerl.sessionlog import (
     COLUMNS,
+    LogPool,
     SessionLog,
     agent_record,
     catch_up,
@@ -431,3 +432,64 @@ def test_views_read_any_rows_without_the_whole_file(tmp_path, monkeypatch):
         log.append({"step": 13, "prev_action": 2, "prev_param": 1.0, "reward": 0.0})
     with SessionLog(path) as log:
         assert log.rows == 14
+
+
+def _open_fds() -> int:
+    return len(os.listdir("/proc/self/fd"))
+
+
+def test_a_pool_holds_few_descriptors_and_the_chain_goes_on_across_a_reopen(tmp_path):
+    """40 logs in a pool of 3: never more than 3 descriptors, each log appended to in turn
+    (so closed and opened again between its appends), every append durable, and every log
+    equal, chain included, to one written with its descriptor held open throughout."""
+    pool = LogPool(3)
+    before = _open_fds()
+    logs = [SessionLog(tmp_path / f"pooled{i}.csv", chain_seed=f"s{i}", pool=pool)
+            for i in range(40)]
+    assert len(pool) == 3 and _open_fds() <= before + 3
+    plain = [SessionLog(tmp_path / f"plain{i}.csv", chain_seed=f"s{i}") for i in range(40)]
+    rec = {"step": 0, "time": 1.0, "prev_action": 1, "prev_param": 2.5, "reward": 0.0}
+    for k in range(4):
+        for i, (a, b) in enumerate(zip(logs, plain, strict=True)):
+            r = {**rec, "step": k, "reward": 0.1 * i - 0.05 * k}
+            assert a.append(r) == b.append(r) == k
+            assert len(pool) <= 3 and _open_fds() <= before + 3 + 40
+            assert (tmp_path / f"pooled{i}.csv").read_bytes() == \
+                (tmp_path / f"plain{i}.csv").read_bytes()  # on disk on return
+    for a, b in zip(logs, plain, strict=True):
+        assert a.digest == b.digest and a.rows == b.rows == 4
+        a.truncate(2)
+        r = {**rec, "step": 9, "reward": 0.5}
+        b.truncate(2)
+        a.append(r)
+        b.append(r)
+        a.close()
+        b.close()
+    assert len(pool) == 0 and _open_fds() == before
+    for i in range(40):
+        assert (tmp_path / f"pooled{i}.csv").read_bytes() == \
+            (tmp_path / f"plain{i}.csv").read_bytes()
+        again = SessionLog(tmp_path / f"pooled{i}.csv", chain_seed=f"s{i}")  # chain checked
+        assert again.rows == 3
+        again.close()
+    with pytest.raises(UsageError, match="closed"):
+        logs[0].append(rec)
+
+
+def test_a_pooled_log_changed_while_closed_is_refused(tmp_path):
+    """A log whose file another program appended to (or replaced) while its descriptor was
+    closed is refused at its next append, in one line naming the file; nothing is written."""
+    pool = LogPool(1)
+    a = SessionLog(tmp_path / "a.csv", pool=pool)
+    b = SessionLog(tmp_path / "b.csv", pool=pool)  # closes a's descriptor
+    rec = {"step": 0, "prev_action": 1, "prev_param": 2.5, "reward": 0.0}
+    with open(tmp_path / "a.csv", "a") as fh:
+        fh.write("0,,1,2.5,0.0,,,,,,,,,,,,,,\n")
+    size = (tmp_path / "a.csv").stat().st_size
+    with pytest.raises(UsageError, match="a.csv: the log was replaced or changed") as exc:
+        a.append(rec)
+    assert "\n" not in str(exc.value)
+    assert (tmp_path / "a.csv").stat().st_size == size and a.rows == 0
+    assert b.append(rec) == 0 and len(pool) == 1
+    a.close()
+    b.close()

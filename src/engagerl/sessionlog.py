@@ -17,6 +17,13 @@ Like a database commit, :meth:`SessionLog.append` returns only once its line is 
 nothing that was appended. A crash during an append can leave a partial last line; opening
 the log again cuts it off (it was never acknowledged) and keeps every complete line.
 
+Many logs open in one process (a server's sessions) can share a :class:`LogPool`: at most
+its ``size`` of them hold a file descriptor at once, the least recently used being closed
+to open another, and a log whose descriptor was closed opens its file again (in append
+mode, locked again, checked to be the very file of the size it left) before its next
+append. Its rows, index and chain digest stay in memory, so the chain goes on across a
+close and the guarantees above do not change.
+
 Every line is chained to the one before: its last cell, ``chain``, is a short digest of the
 previous line's digest and of this line's other cells (:func:`chain_digest`), so opening a
 log refuses, in one line naming the file and the line, a line that was edited, deleted,
@@ -41,7 +48,9 @@ import io
 import math
 import numbers
 import os
+import threading
 import time as _time
+from collections import OrderedDict
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
@@ -153,7 +162,7 @@ class SessionLog:
     """
 
     def __init__(self, path: str | os.PathLike[str], columns: Sequence[str] = COLUMNS, *,
-                 chain_seed: str = "") -> None:
+                 chain_seed: str = "", pool: LogPool | None = None) -> None:
         self.path = Path(path)
         self.columns = tuple(columns)
         missing = [c for c in REQUIRED if c not in self.columns]
@@ -174,23 +183,65 @@ class SessionLog:
         self._digests: list[bytes] = []  # the chain digest before each of them
         self.size = 0
         """bytes in the file (its complete lines)"""
+        self._fd = -1
+        self._pool = pool
+        self._suspended = False  # the pool closed the descriptor; the next use reopens it
+        self._busy = 0  # uses in progress (under the pool's lock): not to be closed now
+        self._file: tuple[int, int] = (0, 0)  # (st_dev, st_ino) of the file, to reopen it
+        self.recovered_bytes = 0
+        """bytes of a partial last line cut off when the log was opened"""
+        self.migrated = False
+        """the log was written before the chain column and has just been given it"""
+        self.rows = 0
+        """complete data rows in the log (the header not counted)"""
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        with self._using():
+            self._open()
+
+    def _open(self) -> None:
         created = not self.path.exists()
         self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_APPEND, 0o666)
         try:
             self._lock()
-            self.recovered_bytes = 0
-            """bytes of a partial last line cut off when the log was opened"""
-            self.migrated = False
-            """the log was written before the chain column and has just been given it"""
             self.rows = self._recover()
-            """complete data rows in the log (the header not counted)"""
+            st = os.fstat(self._fd)
+            self._file = (st.st_dev, st.st_ino)
         except BaseException:
-            os.close(self._fd)
-            self._fd = -1  # or __del__ would close the number again, maybe another file's
+            self.close()  # or __del__ would close the number again, maybe another file's
             raise
         if created:
             fsync_dir(self.path.parent)
+
+    def _using(self) -> contextlib.AbstractContextManager[None]:
+        """Hold the descriptor open (reopening it if its pool closed it) for one use."""
+        if self._pool is None:
+            return contextlib.nullcontext()
+        return self._pool.use(self)
+
+    def _suspend(self) -> None:
+        """Close the descriptor (its pool's doing); the log reopens the file when used."""
+        if self._fd >= 0:
+            os.close(self._fd)  # also releases the lock
+            self._fd = -1
+            self._suspended = True
+
+    def _resume(self) -> None:
+        """Open the file again after :meth:`_suspend`: append mode, locked, and refused in
+        one line if it is no longer the file it was, of the size it had."""
+        fd = os.open(self.path, os.O_RDWR | os.O_APPEND)
+        self._fd = fd
+        try:
+            self._lock()
+            st = os.fstat(fd)
+            if (st.st_dev, st.st_ino) != self._file or st.st_size != self.size:
+                raise UsageError(f"{self.path}: the log was replaced or changed by another "
+                                 f"program while this one had it closed (now {st.st_size} "
+                                 f"bytes, {self.size} written here); {RECOVER}")
+        except BaseException:
+            os.close(fd)
+            self._fd = -1
+            raise
+        self._suspended = False
 
     # -- opening -------------------------------------------------------------------------
     def _lock(self) -> None:
@@ -374,7 +425,7 @@ class SessionLog:
         or parameter raises :class:`UsageError`, and nothing is written. A failed write (a
         full disk) raises ``OSError`` and leaves the log as it was.
         """
-        if self._fd < 0:
+        if self._fd < 0 and not self._suspended:
             raise UsageError("the session log is closed")
         unknown = [k for k in record if k not in self.columns or k == CHAIN]
         if unknown:
@@ -402,7 +453,8 @@ class SessionLog:
             digest = chain_digest(self.digest, content)
             line = content + b"," + digest + b"\n"
         before = self.size
-        self._write(line)
+        with self._using():
+            self._write(line)
         self.size = before + len(line)
         self.digest = digest
         if self.chained and self.first_chained is None:
@@ -420,8 +472,9 @@ class SessionLog:
             raise UsageError(f"cannot keep {rows} rows of a log of {self.rows}")
         end = self.view().offset(rows)
         digest = self.digest_at(rows - 1)
-        os.ftruncate(self._fd, end)
-        _sync(self._fd)
+        with self._using():
+            os.ftruncate(self._fd, end)
+            _sync(self._fd)
         self.rows, self.size, self.digest = rows, end, digest
         keep = rows // INDEX_EVERY + 1
         del self._offsets[keep:]
@@ -430,9 +483,12 @@ class SessionLog:
             self.first_chained = None
 
     def close(self) -> None:
-        if self._fd >= 0:
+        if self._pool is not None:
+            self._pool.discard(self)
+        elif self._fd >= 0:
             os.close(self._fd)  # also releases the lock
             self._fd = -1
+        self._suspended = False
 
     def __enter__(self) -> SessionLog:
         return self
@@ -447,6 +503,57 @@ class SessionLog:
 
 
 RECOVER = "see docs/robot.md, 'What is durable, and restarts'"
+
+
+class LogPool:
+    """At most ``size`` :class:`SessionLog` descriptors open at once among the logs given
+    this pool: using a closed log (an append, a truncate, the opening) first closes the
+    least recently used log not in use, and waits when all ``size`` are in use. Thread-safe;
+    a thread uses one log at a time."""
+
+    def __init__(self, size: int) -> None:
+        if size < 1:
+            raise UsageError(f"a log pool holds at least 1 open log, not {size}")
+        self.size = size
+        self._open: OrderedDict[SessionLog, None] = OrderedDict()  # least recent first
+        self._cond = threading.Condition()
+
+    def __len__(self) -> int:
+        """logs holding a descriptor now"""
+        return len(self._open)
+
+    @contextlib.contextmanager
+    def use(self, log: SessionLog) -> Iterator[None]:
+        with self._cond:
+            while log not in self._open and len(self._open) >= self.size:
+                idle = next((x for x in self._open if x._busy == 0), None)
+                if idle is None:
+                    self._cond.wait()
+                    continue
+                del self._open[idle]
+                idle._suspend()
+            if log not in self._open and log._suspended:
+                log._resume()  # raises (and the log stays closed) if the file is not its own
+            self._open[log] = None
+            self._open.move_to_end(log)
+            log._busy += 1
+        try:
+            yield
+        finally:
+            with self._cond:
+                log._busy -= 1
+                if log._fd < 0:  # the opening failed, or the log was closed meanwhile
+                    self._open.pop(log, None)
+                self._cond.notify_all()
+
+    def discard(self, log: SessionLog) -> None:
+        """Close ``log`` for good and forget it."""
+        with self._cond:
+            self._open.pop(log, None)
+            if log._fd >= 0:
+                os.close(log._fd)
+                log._fd = -1
+            self._cond.notify_all()
 
 
 class LogView:

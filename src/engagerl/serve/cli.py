@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 
 from engagerl.errors import UsageError
-from engagerl.serve.guard import BODY_TIMEOUT, HEADER_TIMEOUT, MAX_CONNECTIONS, Limits
+from engagerl.serve.guard import BODY_TIMEOUT, HEADER_TIMEOUT, MAX_CONNECTIONS, OPEN_LOGS, Limits
 
 DEFAULT_HOST = "127.0.0.1"
 SWITCH_INTERVAL = 0.0005
@@ -25,7 +25,7 @@ SWITCH_INTERVAL = 0.0005
 DEFAULT_PORT = 8750
 KEEP_ALIVE = 5
 FD_RESERVE = 64
-"""open files the server needs beside its sessions' logs and its connections (17 when idle:
+"""open files the server needs beside its open session logs and its connections (17 when idle:
 stdio, the event loop, the listening socket, the state directory's lock; then snapshots being
 written and directories being fsynced, up to 2 for each learn thread)"""
 """seconds an idle keep-alive connection stays open (uvicorn's default; ``--keep-alive``)"""
@@ -57,6 +57,10 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
                    help="largest request body accepted (default 65536)")
     p.add_argument("--max-sessions", type=int, default=1000, metavar="N",
                    help="most sessions held at once (default 1000)")
+    p.add_argument("--max-open-logs", type=int, default=OPEN_LOGS, metavar="N",
+                   help=f"most session logs holding an open file at once (default {OPEN_LOGS}); "
+                        "the least recently used is closed to open another, and a learn on "
+                        "its session opens it again")
     p.add_argument("--max-connections", type=int, default=None, metavar="N",
                    help="most connections open at once, HTTP and WebSocket (default "
                         f"{MAX_CONNECTIONS}); "
@@ -95,16 +99,17 @@ def serve_limits(args: argparse.Namespace) -> Limits:
         max_connections=args.max_connections or MAX_CONNECTIONS)
 
 
-def check_file_budget(max_sessions: int, max_connections: int) -> int:
-    """Make sure the open-file limit holds a log per session, every connection and the
-    server's own files (raising the soft limit up to the hard one if need be), or refuse in
-    one line. Returns the limit in force. Without this, a server at its limits fails its
-    learns (EMFILE) or stops accepting connections rather than refusing at start."""
+def check_file_budget(open_logs: int, max_connections: int) -> int:
+    """Make sure the open-file limit holds the open session logs (``--max-open-logs``, not
+    one per session: the others are closed until used), every connection and the server's
+    own files (raising the soft limit up to the hard one if need be), or refuse in one line.
+    Returns the limit in force. Without this, a server at its limits fails its learns
+    (EMFILE) or stops accepting connections rather than refusing at start."""
     try:
         import resource
     except ImportError:  # pragma: no cover (Windows: no RLIMIT_NOFILE)
         return -1
-    needed = max_sessions + max_connections + FD_RESERVE
+    needed = open_logs + max_connections + FD_RESERVE
     soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
     if soft != resource.RLIM_INFINITY and soft < needed:
         target = needed if hard == resource.RLIM_INFINITY else min(needed, hard)
@@ -115,8 +120,8 @@ def check_file_budget(max_sessions: int, max_connections: int) -> int:
             pass
     if soft != resource.RLIM_INFINITY and soft < needed:
         raise UsageError(f"the open-file limit ({soft}, RLIMIT_NOFILE) cannot hold "
-                         f"--max-sessions {max_sessions} (a log each) + --max-connections "
-                         f"{max_connections} + {FD_RESERVE} for the server: lower them, or "
+                         f"--max-connections {max_connections} + --max-open-logs "
+                         f"{open_logs} + {FD_RESERVE} for the server: lower them, or "
                          f"raise the limit to {needed} (ulimit -n {needed})")
     return soft
 
@@ -165,14 +170,14 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     if not 0 <= args.port <= 65535:
         raise UsageError(f"--port {args.port} must lie in 0..65535")
-    for name in ("max_sessions", "max_body"):
+    for name in ("max_sessions", "max_body", "max_open_logs"):
         v = getattr(args, name)
         if v is not None and v < 1:
             raise UsageError(f"--{name.replace('_', '-')} must be >= 1")
     if args.snapshot_every < 0:
         raise UsageError("--snapshot-every must be >= 0")
     limits = serve_limits(args)
-    check_file_budget(args.max_sessions, limits.max_connections)
+    check_file_budget(args.max_open_logs, limits.max_connections)
     token = read_token(args.token_file) if args.token_file else None
     loopback = is_loopback(args.host)
     if not loopback and token is None:
@@ -188,7 +193,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         raise UsageError(f"cannot listen on {args.host}:{args.port}: {exc.strerror}") from None
     warm_up()
     store = SessionStore(args.state_dir, snapshot_every=args.snapshot_every,
-                         max_sessions=args.max_sessions)
+                         max_sessions=args.max_sessions, open_logs=args.max_open_logs)
     # Without a token, only requests that name this machine are served (localhost, or any
     # loopback address: ::1, 127.0.0.2, ...): a web page elsewhere cannot reach the server
     # through a DNS name that resolves to 127.0.0.1.

@@ -33,6 +33,11 @@ BODY_TIMEOUT = 10.0
 """default seconds for a request's body to arrive after its headers (``--body-timeout``)"""
 MAX_CONNECTIONS = 1000
 """default most open connections (``--max-connections``)"""
+OPEN_LOGS = 64
+"""default most session logs holding a file descriptor at once (``--max-open-logs``): the
+others are closed, least recently used first, and opened again by their next learn
+(:class:`engagerl.sessionlog.LogPool`), so the server's open files do not grow with its
+sessions"""
 MAX_HEADER_BYTES = 16 * 1024
 """most bytes of a request line and headers (h11's default limit; httptools has none)"""
 

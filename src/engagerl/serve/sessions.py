@@ -28,6 +28,11 @@ it, so a crash between the two leaves the old snapshot, which ``snapshot.json`` 
 The restart reads the log once in blocks (to check the chain) and parses only its tail: the
 rows after the snapshot and the last :data:`HISTORY`.
 
+The sessions' logs share one :class:`~engagerl.sessionlog.LogPool`: at most ``open_logs``
+(:data:`~engagerl.serve.guard.OPEN_LOGS`) hold a file descriptor at once, whatever the
+number of sessions; a learn on a session whose log was closed opens it again, in append mode,
+before its line is written and fsynced.
+
 A failed write (a full disk) leaves the session as it was: the log is cut back to its length
 before the trial, the in-memory agent is rebuilt from disk, and :class:`StorageFull` is raised
 (the server answers 507).
@@ -57,7 +62,8 @@ from engagerl.agent import Decision, OnlineAgent
 from engagerl.errors import UsageError
 from engagerl.headpose.estimator import EngagementEstimator, HeadposeConfig
 from engagerl.io import DirLock, atomic_open, fsync_dir, stale_temp_files
-from engagerl.sessionlog import RECOVER, LogView, SessionLog, agent_record
+from engagerl.serve.guard import OPEN_LOGS
+from engagerl.sessionlog import RECOVER, LogPool, LogView, SessionLog, agent_record
 from engagerl.spec import AgentSpec, spec_fields
 from engagerl.task import TaskConfig
 from engagerl.task import reward as task_reward
@@ -641,7 +647,8 @@ def _restore(directory: Path, cfg: SessionConfig, log: SessionLog
     return agent, bound, trials[1:]
 
 
-def _load_session(directory: Path, snapshot_every: int) -> Session:
+def _load_session(directory: Path, snapshot_every: int, pool: LogPool | None = None
+                  ) -> Session:
     """A session from its directory (see the module docstring); one line if it is damaged."""
     sid = directory.name
     cfg, created = _read_session_file(directory / "session.json")
@@ -650,7 +657,7 @@ def _load_session(directory: Path, snapshot_every: int) -> Session:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
     # Open (and so recover: a partial last line is cut; and check the chain) the log first.
-    log = SessionLog(directory / "log.csv", chain_seed=sid)
+    log = SessionLog(directory / "log.csv", chain_seed=sid, pool=pool)
     try:
         if log.rows == 0:  # row 0: the first decision (a crash may have come before it)
             first = cfg.new_agent()
@@ -740,10 +747,12 @@ class SessionStore:
     """The sessions of one state directory (held with a lock: one server per directory)."""
 
     def __init__(self, state_dir: str | os.PathLike[str], *, snapshot_every: int = 1000,
-                 max_sessions: int = 1000) -> None:
+                 max_sessions: int = 1000, open_logs: int = OPEN_LOGS) -> None:
         self.root = Path(state_dir)
         self.snapshot_every = snapshot_every
         self.max_sessions = max_sessions
+        self.logs = LogPool(open_logs)
+        """the sessions' logs share it: at most ``open_logs`` hold a descriptor at once"""
         self._lock = DirLock(self.root, what="--state-dir")
         self._sessions: dict[str, Session] = {}
         self._guard = threading.Lock()
@@ -765,7 +774,7 @@ class SessionStore:
                     shutil.rmtree(entry, ignore_errors=True)
                     continue
                 if ID_RE.match(entry.name) and (entry / "session.json").exists():
-                    s = _load_session(entry, self.snapshot_every)
+                    s = _load_session(entry, self.snapshot_every, self.logs)
                     s.on_trial = self._trial
                     self._sessions[s.id] = s
         except BaseException:
@@ -825,7 +834,7 @@ class SessionStore:
                 fsync_dir(tmp)
                 os.rename(tmp, final)
                 fsync_dir(self.sessions_dir)
-                s = _load_session(final, self.snapshot_every)
+                s = _load_session(final, self.snapshot_every, self.logs)
             except OSError as exc:
                 shutil.rmtree(tmp, ignore_errors=True)
                 shutil.rmtree(final, ignore_errors=True)
