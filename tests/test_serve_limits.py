@@ -224,6 +224,7 @@ MANY = 400
 STEPS = 3
 
 
+@pytest.mark.slow  # about 45 s: 400 sessions over HTTP, a kill -9 and a restart
 def test_more_sessions_than_the_file_limit_learn_and_restart_intact(tmp_path):
     """400 sessions under a 256-file limit, each created and learning 3 steps through HTTP
     on loopback (4 clients at once): every learn answered 200, the server's descriptors far
