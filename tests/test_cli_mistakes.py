@@ -335,3 +335,33 @@ def test_memory_error_is_one_line(capsys, tmp_path, monkeypatch):
     code, _, err = cli(capsys, "calibrate", "--no-progress", "--out", tmp_path / "c")
     one_line_error(code, err, "engagerl calibrate: error: out of memory (Unable to allocate "
                    "7.28 TiB")
+
+
+def test_a_scheduler_that_starts_with_the_sweep_is_waited_for():
+    # A port that starts listening 1 s after the sweep asks is reached, not refused; one
+    # that never listens is refused within REFUSED_RETRY.
+    import threading
+
+    from engagerl.errors import UsageError
+    from engagerl.sweep.executors import REFUSED_RETRY, reach_scheduler
+
+    port = _closed_port()
+    server = socket.socket()
+    server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+
+    def listen_later():
+        time.sleep(1.0)
+        server.bind(("127.0.0.1", port))
+        server.listen()
+
+    threading.Thread(target=listen_later, daemon=True).start()
+    t0 = time.perf_counter()
+    try:
+        reach_scheduler(f"tcp://127.0.0.1:{port}")
+    finally:
+        server.close()
+    assert 0.9 <= time.perf_counter() - t0 < REFUSED_RETRY
+    t0 = time.perf_counter()
+    with pytest.raises(UsageError, match="connection refused"):
+        reach_scheduler(f"tcp://127.0.0.1:{_closed_port()}")
+    assert REFUSED_RETRY - 0.2 <= time.perf_counter() - t0 < REFUSED_RETRY + 2

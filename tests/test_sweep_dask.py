@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import signal
+import socket
 import time
 
 import numpy as np
@@ -123,6 +124,13 @@ def test_losing_the_scheduler_ends_the_sweep_in_one_line_and_it_resumes(tmp_path
         sched = subprocess.Popen([os.path.join(bin_dir, "dask"), "scheduler", "--host",
                                   "127.0.0.1", "--port", str(port), "--no-dashboard"],
                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        listening = time.monotonic() + 60  # the worker and the sweep find it up
+        while time.monotonic() < listening and sched.poll() is None:
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=1).close()
+                break
+            except OSError:
+                time.sleep(0.1)
         worker = subprocess.Popen([os.path.join(bin_dir, "dask"), "worker", address,
                                    "--nthreads", "1", "--nworkers", "1", "--no-dashboard"],
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

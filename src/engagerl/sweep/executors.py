@@ -280,6 +280,9 @@ def _print_note(text: str) -> None:
 
 SCHEDULER_SCHEMES = ("tcp", "tls", "ws", "wss")
 """Address schemes ``--scheduler`` takes (``tcp://`` when none is given)."""
+REFUSED_RETRY = 3.0
+"""seconds a refused connection to the scheduler is tried again before it is reported: a
+scheduler started together with the sweep listens within about a second of its start"""
 CONNECT_TIMEOUT = 5.0
 """seconds to reach the scheduler: an unreachable one is reported after at most this long
 (a closed port at once), not after the minute that distributed's own default waits"""
@@ -304,6 +307,29 @@ def scheduler_host_port(address: str) -> tuple[str, int]:
     return host, int(port_text)
 
 
+def reach_scheduler(address: str, connect_timeout: float = CONNECT_TIMEOUT) -> None:
+    """Return once the scheduler at `address` accepts a TCP connection; one line (UsageError)
+    for a silent host within `connect_timeout`, and for a closed port within
+    :data:`REFUSED_RETRY` (a scheduler started just before the sweep may not listen yet),
+    where distributed's Client would retry for its whole timeout."""
+    host, port = scheduler_host_port(address)
+    give_up = time.monotonic() + min(REFUSED_RETRY, connect_timeout)
+    while True:
+        try:
+            socket.create_connection((host, port), timeout=connect_timeout).close()
+            return
+        except ConnectionRefusedError:
+            if time.monotonic() < give_up:
+                time.sleep(0.1)
+                continue
+            reason = "connection refused"
+        except OSError as exc:
+            reason = (f"no answer in {connect_timeout:g} s" if isinstance(exc, TimeoutError)
+                      else (exc.strerror or str(exc)).lower())
+        raise UsageError(f"cannot reach the Dask scheduler at {address!r} ({reason}); is "
+                         "it running, and is the address right?") from None
+
+
 class DaskExecutor:
     """A running Dask distributed scheduler; tasks are keyed by the chunk hash."""
 
@@ -314,16 +340,7 @@ class DaskExecutor:
         connection) for the rest of the process; failures still end in one line.
         ``connect_timeout`` bounds the wait for the scheduler, ``timeout`` the wait for
         ``min_workers`` workers to join it."""
-        host, port = scheduler_host_port(address)
-        # A plain TCP connection first: a closed port answers at once and a silent host
-        # within connect_timeout, where distributed's Client would retry for `timeout`.
-        try:
-            socket.create_connection((host, port), timeout=connect_timeout).close()
-        except OSError as exc:
-            reason = (f"no answer in {connect_timeout:g} s" if isinstance(exc, TimeoutError)
-                      else (exc.strerror or str(exc)).lower())
-            raise UsageError(f"cannot reach the Dask scheduler at {address!r} ({reason}); is "
-                             "it running, and is the address right?") from None
+        reach_scheduler(address, connect_timeout)
         if quiet:
             import logging
 
