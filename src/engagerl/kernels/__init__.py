@@ -1,6 +1,7 @@
 """The hot path: every Numba kernel of the project, and nothing above them.
 
-The kernels import only :mod:`engagerl.models`, :mod:`engagerl.task` and each other:
+The kernels import only :mod:`engagerl.models`, :mod:`engagerl.task`, :mod:`engagerl.errors`
+and each other:
 
 * :mod:`~engagerl.kernels.layout` -- the flat arrays' index blocks;
 * :mod:`~engagerl.kernels.rules` -- the agent's rules, one small function per equation;
